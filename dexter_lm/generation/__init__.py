@@ -2,11 +2,15 @@
 
 from dexter_lm.generation.grammar import GraspGrammar, GraspGrammarLogitsProcessor
 from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
+from dexter_lm.generation.refine import GraspRefiner, RefineConfig, refine_prediction
 
 __all__ = [
     "GraspGrammar",
     "GraspGrammarLogitsProcessor",
     "GraspPrediction",
+    "GraspRefiner",
+    "RefineConfig",
     "parse_contacts",
     "predict_grasps",
+    "refine_prediction",
 ]

@@ -41,6 +41,7 @@ class GraspPrediction:
     token_ids: list[list[int]]  # per grasp, the answer ids
     centre: np.ndarray  # (3,) object centre the model worked around
     stats: dict[str, Any] = field(default_factory=dict)
+    raw_grasps: Grasp | None = None  # the model's own, when ``grasps`` were refined
 
 
 def parse_contacts(

@@ -1,0 +1,405 @@
+"""Contact-guided refinement: fit the hand to the contacts the model wrote, on the object cloud.
+
+The model's contact section says which links touch the object where; its action section is a
+pose that, in a small model, only roughly agrees with it (a palm 2–3 cm off is typical). This
+step keeps the contacts and fixes the pose: a short gradient descent over palm position,
+palm rotation and joints on
+
+- contact: each named link's surface to its point (snapped onto the cloud),
+- touch: each named link's closest surface point onto the object surface,
+- penetration: hand surface points inside the object (signed distance to the nearest cloud
+  point along its normal),
+- self-penetration: points of different fingers closer than a margin,
+- prior: a pull back towards the model's joints, so the grasp type survives,
+
+with joints clamped to their limits, starting from a rigid (Kabsch) fit of the named links onto
+their points. The fit needs only the cloud (and its normals, estimated when not given), so it
+runs on any input ``dexter generate`` takes. For a w/o-ER model, which writes no contacts, the
+links within ``touch_radius`` of the surface in the predicted pose stand in for them.
+
+Where the object's convex pieces are known, :meth:`GraspRefiner.settle` then works on the
+exact geometry in MuJoCo: it backs the palm out of any penetration deeper than
+``settle_penetration`` and closes every finger kinematically until it touches (the data
+engine's closing, towards the closed pose of the grasp-type template nearest the fitted joints).
+
+Steering contacts (given by the user) weigh ``w_contact``; contacts the model wrote itself weigh
+``w_model_contact``: they agree with the object less well than a user's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from dexter_lm.hand.kinematics import HandKinematics
+from dexter_lm.hand.model import ShadowHand
+from dexter_lm.hand.names import CONTACT_LINKS, check_link, finger_of_link
+from dexter_lm.hand.surface import HandSurface
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    steps: int = 200
+    points_per_link: int = 32  # hand surface samples per link
+    lr_translation: float = 2e-3  # m per step (Adam)
+    lr_rotation: float = 1e-2  # rad per step
+    lr_joints: float = 2e-2  # rad per step
+    w_contact: float = 1.0
+    w_model_contact: float = 0.3
+    w_touch: float = 1.0
+    w_penetration: float = 3.0
+    w_self: float = 10.0
+    w_prior: float = 0.05
+    self_margin: float = 0.004  # m between points of different fingers
+    touch_radius: float = 0.02  # m: w/o contacts, links this close count as contacts
+    cloud_points: int = 4096  # subsample of the object cloud used for distances
+    settle_penetration: float = 0.002  # m: deeper than this, settle() backs the palm out
+    # m: the cloud's signed distance is coarse (nearest point and its normal), so this much
+    # estimated depth is left alone; the exact geometry is settle()'s job
+    penetration_tolerance: float = 0.001
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "points_per_link", "cloud_points"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"RefineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        for name, value in vars(self).items():
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"RefineConfig.{name}: must be finite and >= 0, got {value}")
+
+
+def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """Unit normals of a cloud by local PCA, turned away from the cloud's centre."""
+    from scipy.spatial import cKDTree
+
+    pts = np.asarray(points, dtype=np.float64)
+    _, idx = cKDTree(pts).query(pts, k=min(k, len(pts)))
+    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
+    _, _, vt = np.linalg.svd(nb, full_matrices=False)
+    n = vt[:, -1]
+    flip = np.sum(n * (pts - pts.mean(axis=0)), axis=1) < 0
+    n[flip] *= -1
+    return n
+
+
+def _axis_angle_matrix(v: torch.Tensor) -> torch.Tensor:
+    """(B, 3) rotation vectors → (B, 3, 3) (Rodrigues, safe at zero)."""
+    theta = v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    k = v / theta
+    K = torch.zeros(*v.shape[:-1], 3, 3, dtype=v.dtype)
+    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
+    s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
+    eye = torch.eye(3, dtype=v.dtype).expand_as(K)
+    return eye + s * K + (1 - c) * (K @ K)
+
+
+def _matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """(B, 3, 3) → (B, 4) wxyz (via scipy, no gradient needed)."""
+    from scipy.spatial.transform import Rotation
+
+    xyzw = Rotation.from_matrix(R.detach().cpu().numpy()).as_quat()
+    return torch.as_tensor(xyzw[:, [3, 0, 1, 2]], dtype=R.dtype)
+
+
+class GraspRefiner:
+    """Reusable: builds the kinematics and surface samples once."""
+
+    def __init__(self, config: RefineConfig = RefineConfig()):
+        self.config = config
+        self.kin = HandKinematics(dtype=torch.float64)
+        self.surface = HandSurface.sample(points_per_link=config.points_per_link, seed=0)
+        hand = ShadowHand()
+        self.lower = torch.as_tensor(hand.joint_lower, dtype=torch.float64)
+        self.upper = torch.as_tensor(hand.joint_upper, dtype=torch.float64)
+        owner = self.surface.link_of_point
+        fingers = np.array([finger_of_link(CONTACT_LINKS[i]) for i in owner])
+        # pairs of points on different fingers (the palm collides with none of them here)
+        diff = (fingers[:, None] != fingers[None, :]) & (fingers[:, None] != "palm")
+        diff &= fingers[None, :] != "palm"
+        self.cross_finger_np = diff
+        self.link_of_point = torch.as_tensor(owner)
+
+    def _close_pairs(self, pts: np.ndarray, margin: float):
+        """(b, i, j) of hand points on different fingers closer than ``margin``, both orders
+        (only these few pairs need a graph)."""
+        from scipy.spatial import cKDTree
+
+        found = []
+        for b, p in enumerate(pts):
+            pairs = cKDTree(p).query_pairs(margin, output_type="ndarray")
+            pairs = pairs[self.cross_finger_np[pairs[:, 0], pairs[:, 1]]]
+            found.append(np.c_[np.full(len(pairs), b), pairs])
+        both = np.concatenate(found) if found else np.zeros((0, 3), np.int64)
+        both = np.concatenate([both, both[:, [0, 2, 1]]]).astype(np.int64)
+        t = torch.as_tensor(both)
+        return t[:, 0], t[:, 1], t[:, 2]
+
+    def _rigid_init(self, base, target, has_point, X, N):
+        """Palm position and rotation that carry each pointed link's centroid onto its point
+        (pushed out along the surface normal by the link's thickness): Kabsch with three or
+        more points, a shift with one or two, the model's own pose with none."""
+        from dexter_lm.hand.kinematics import quat_to_matrix_torch
+
+        with torch.no_grad():
+            t = base[:, :3].clone()
+            R = quat_to_matrix_torch(base[:, 3:7])
+            qp = base.clone()
+            qp[:, :3] = 0.0
+            qp[:, 3:7] = torch.tensor([1.0, 0, 0, 0], dtype=qp.dtype)
+            local = self.surface.world_points(qp, self.kin)  # (B, P, 3) palm frame
+            for b in range(len(base)):
+                links = torch.nonzero(has_point[b]).flatten()
+                if len(links) == 0:
+                    continue
+                src, dst = [], []
+                for li in links.tolist():
+                    own = local[b, self.link_of_point == li]
+                    centroid = own.mean(0)
+                    thick = (own - centroid).norm(dim=1).min().clamp(0.004, 0.012)
+                    p = target[b, li]
+                    n = N[torch.argmin((X - p).norm(dim=1))]
+                    src.append(centroid)
+                    dst.append(p + thick * n)
+                src_t, dst_t = torch.stack(src), torch.stack(dst)
+                if len(links) >= 3:
+                    cs, cd = src_t.mean(0), dst_t.mean(0)
+                    H = (src_t - cs).T @ (dst_t - cd)
+                    U, _, Vt = torch.linalg.svd(H)
+                    D = torch.eye(3, dtype=H.dtype)
+                    D[2, 2] = torch.sign(torch.det(Vt.T @ U.T))
+                    Rb = Vt.T @ D @ U.T
+                    R[b], t[b] = Rb, cd - Rb @ cs
+                else:
+                    world = src_t @ R[b].T + t[b]
+                    t[b] = t[b] + (dst_t - world).mean(0)
+        return t, R
+
+    def refine(
+        self,
+        qpos: np.ndarray,
+        cloud: np.ndarray,
+        normals: np.ndarray | None = None,
+        contacts: Sequence[Sequence[tuple[str, np.ndarray | None]]] | None = None,
+        steered: int | Sequence[int] = 0,
+        seed: int = 0,
+    ) -> tuple[np.ndarray, dict]:
+        """(B, 29) grasps of one object → (B, 29) refined grasps, and per-grasp figures.
+
+        ``contacts[b]`` is grasp b's list of (link, xyz or None) in the object frame, None for
+        a model without contacts; its first ``steered`` (or ``steered[b]``) came from the user.
+        """
+        cfg = self.config
+        qpos = np.asarray(qpos, dtype=np.float64)
+        if qpos.ndim != 2 or qpos.shape[1] != 29:
+            raise ValueError(f"qpos: expected shape (B, 29), got {qpos.shape}")
+        cloud = np.asarray(cloud, dtype=np.float64)
+        if cloud.ndim != 2 or cloud.shape[1] != 3 or len(cloud) < 16:
+            raise ValueError(f"cloud: expected (P >= 16, 3) points, got {cloud.shape}")
+        if not np.isfinite(cloud).all() or not np.isfinite(qpos).all():
+            raise ValueError("qpos/cloud: contain NaN or inf")
+        nrm = estimate_normals(cloud) if normals is None else np.asarray(normals, np.float64)
+        rng = np.random.default_rng(seed)
+        if len(cloud) > cfg.cloud_points:
+            keep = rng.choice(len(cloud), cfg.cloud_points, replace=False)
+            cloud, nrm = cloud[keep], nrm[keep]
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(cloud)
+        X = torch.as_tensor(cloud)
+        N = torch.as_tensor(nrm / np.linalg.norm(nrm, axis=1, keepdims=True).clip(1e-12))
+        B = len(qpos)
+        L = len(CONTACT_LINKS)
+        base = torch.as_tensor(qpos)
+        q0 = base[:, 7:].clamp(self.lower, self.upper)
+        base = torch.cat([base[:, :7], q0], dim=1)
+
+        # contact targets: (B, L) mask and (B, L, 3) points snapped onto the cloud
+        want = torch.zeros(B, L, dtype=torch.bool)
+        has_point = torch.zeros(B, L, dtype=torch.bool)
+        target = torch.zeros(B, L, 3, dtype=torch.float64)
+        weight = torch.zeros(B, L, dtype=torch.float64)
+        n_steer = [steered] * B if isinstance(steered, int) else list(steered)
+        if contacts is not None:
+            if len(contacts) != B or len(n_steer) != B:
+                raise ValueError(f"contacts/steered: {len(contacts)} lists for {B} grasps")
+            for b, cs in enumerate(contacts):
+                for j, (link, xyz) in enumerate(cs):
+                    check_link(link)
+                    if link not in CONTACT_LINKS:
+                        continue  # knuckles and bases carry no collision surface here
+                    li = CONTACT_LINKS.index(link)
+                    want[b, li] = True
+                    if xyz is not None:
+                        p = np.asarray(xyz, np.float64)
+                        if p.shape != (3,) or not np.isfinite(p).all():
+                            raise ValueError(f"contacts[{b}][{j}] ({link}): expected a finite "
+                                             f"xyz point, got {p.tolist()}")  # fmt: skip
+                        p = torch.as_tensor(p)
+                        target[b, li] = X[torch.argmin((X - p).norm(dim=1))]
+                        has_point[b, li] = True
+                        weight[b, li] = cfg.w_contact if j < n_steer[b] else cfg.w_model_contact
+
+        # the rigid fit follows the user's contacts when there are any, else all of them
+        steer_mask = has_point & (weight >= cfg.w_contact)
+        fit_mask = torch.where(steer_mask.any(1, keepdim=True), steer_mask, has_point)
+        t0, R0 = self._rigid_init(base, target, fit_mask, X, N)
+        t = t0.clone().requires_grad_(True)
+        rot = torch.zeros(B, 3, dtype=torch.float64, requires_grad=True)
+        q = q0.clone().requires_grad_(True)
+        opt = torch.optim.Adam(
+            [
+                {"params": [t], "lr": cfg.lr_translation},
+                {"params": [rot], "lr": cfg.lr_rotation},
+                {"params": [q], "lr": cfg.lr_joints},
+            ]
+        )
+        ident = torch.zeros(B, 29, dtype=torch.float64)
+        ident[:, 3] = 1.0
+        owner = self.link_of_point
+        onehot = torch.nn.functional.one_hot(owner, L).bool()  # (P, L)
+
+        def points_and_sd():
+            qp = ident.clone()
+            qp[:, 7:] = q
+            local = self.surface.world_points(qp, self.kin)  # (B, P, 3) palm frame
+            R = _axis_angle_matrix(rot) @ R0
+            pts = local @ R.transpose(1, 2) + t[:, None, :]
+            # the nearest cloud point is found without a graph (the min's gradient only
+            # reaches the argmin, so this is the same energy, at a fraction of the backward)
+            _, nn = tree.query(pts.detach().reshape(-1, 3).numpy())
+            nn = torch.as_tensor(nn).reshape(B, -1)  # (B, P)
+            diff = pts - X[nn]
+            dist = diff.norm(dim=-1)
+            sd = (diff * N[nn]).sum(-1)
+            # a point far from the cloud is outside whatever its normal says
+            sd = torch.where(dist > 0.03, dist, sd)
+            return pts, sd
+
+        if contacts is None:
+            with torch.no_grad():
+                _, sd = points_and_sd()
+                per_link = torch.where(onehot[None], sd[..., None].abs(), torch.inf).amin(1)
+                want = per_link < cfg.touch_radius
+
+        big = torch.tensor(torch.inf, dtype=torch.float64)
+        for step in range(cfg.steps):
+            # penetration ramps up: early on the hand may pass through the object to reach
+            # the side its contacts are on; by the end it is pushed fully out
+            ramp = min(1.0, (step + 1) / (0.6 * cfg.steps))
+            opt.zero_grad()
+            pts, sd = points_and_sd()
+            # touch: each wanted link's closest point onto the surface
+            link_sd = torch.where(onehot[None], sd[..., None].abs(), big).amin(1)  # (B, L)
+            e_touch = (link_sd * want).sum(1)
+            # contact: wanted link with a point → link surface to that point
+            dpt = (pts[:, :, None, :] - target[:, None, :, :]).norm(dim=-1)  # (B, P, L)
+            link_pt = torch.where(onehot[None], dpt, big).amin(1)
+            e_contact = (torch.where(has_point, link_pt, 0.0) * weight).sum(1)
+            e_pen = torch.relu(-sd - cfg.penetration_tolerance).sum(1)
+            bb, ii, jj = self._close_pairs(pts.detach().numpy(), cfg.self_margin)
+            gap = (pts[bb, ii] - pts[bb, jj]).norm(dim=-1)
+            e_self = torch.zeros(B, dtype=pts.dtype).index_add(
+                0, bb, torch.relu(cfg.self_margin - gap)
+            )
+            e_self = e_self / 2
+            e_prior = ((q - q0) ** 2).sum(1)
+            energy = (
+                e_contact
+                + cfg.w_touch * e_touch
+                + ramp * cfg.w_penetration * e_pen
+                + ramp * cfg.w_self * e_self
+                + cfg.w_prior * e_prior
+            )
+            energy.sum().backward()
+            opt.step()
+            with torch.no_grad():
+                q.clamp_(self.lower, self.upper)
+        with torch.no_grad():
+            pts, sd = points_and_sd()
+            R = _axis_angle_matrix(rot) @ R0
+            out = torch.cat([t, _matrix_to_quat(R), q], dim=1).numpy()
+            stats = {
+                "energy": energy.detach().numpy(),
+                "penetration_mm": 1e3 * torch.relu(-sd).amax(1).numpy(),
+                "contact_mm": 1e3
+                * (torch.where(has_point, link_pt, torch.nan).nanmean(1)).detach().numpy(),
+            }
+        return out, stats
+
+    def settle(self, qpos: np.ndarray, proximity) -> np.ndarray:
+        """(B, 29) → (B, 29) on the exact object (a :class:`HandObjectProximity`): palm backed
+        out of penetration, then every finger closed until it touches."""
+        from dataclasses import replace
+
+        from data_prep.synth.closing import close_fingers
+        from data_prep.synth.templates import TEMPLATES
+
+        templates = list(TEMPLATES.values())
+        closed = np.stack([t.close for t in templates])
+        out = np.array(qpos, dtype=np.float64, copy=True)
+        limit = self.config.settle_penetration
+        for b, q in enumerate(out):
+            for _ in range(8):
+                res = proximity.query(q[None])
+                depth = -res.distance[0]
+                deep = depth > limit
+                if not deep.any():
+                    break
+                # out along the object normals at the penetrating links, as deep as the deepest
+                away = -(res.normal[0][deep] * depth[deep, None]).sum(0)
+                away /= max(np.linalg.norm(away), 1e-9)
+                q = q.copy()
+                q[:3] += away * (depth.max() - limit / 2)
+            nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
+            every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
+            out[b] = close_fingers(q, every, proximity)
+        return out
+
+
+def refine_prediction(
+    pred,
+    points: np.ndarray,
+    *,
+    normals: np.ndarray | None = None,
+    pieces: list[tuple[np.ndarray, np.ndarray]] | None = None,
+    steered: int = 0,
+    refiner: GraspRefiner | None = None,
+    seed: int = 0,
+):
+    """A :class:`~dexter_lm.generation.predict.GraspPrediction` with its grasps refined.
+
+    ``pieces`` (the object's convex pieces) adds :meth:`GraspRefiner.settle` on the exact
+    geometry; without them only the cloud fit runs. The model's own grasps stay in
+    ``raw_grasps``; ``stats["refine"]`` says what ran.
+    """
+    from dataclasses import replace
+
+    from dexter_lm.grasp.grasp import Grasp
+    from dexter_lm.hand.contact import HandObjectProximity
+
+    if len(pred.grasps) == 0:
+        return pred
+    refiner = refiner or GraspRefiner()
+    has_contacts = any(pred.contacts)
+    q, figures = refiner.refine(
+        pred.grasps.qpos,
+        points,
+        normals,
+        contacts=pred.contacts if has_contacts else None,
+        steered=steered,
+        seed=seed,
+    )
+    if pieces:
+        q = refiner.settle(q, HandObjectProximity(pieces))
+    stats = dict(pred.stats)
+    stats["refine"] = {
+        "settled": bool(pieces),
+        "fit_contact_mm_median": float(np.nanmedian(figures["contact_mm"]))
+        if np.isfinite(figures["contact_mm"]).any()
+        else None,
+    }
+    return replace(pred, grasps=Grasp(q), raw_grasps=pred.grasps, stats=stats)

@@ -1,0 +1,140 @@
+"""Contact-guided refinement on a known grasp of a known object (real kinematics and MuJoCo)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from eval_fixtures import WRAP_QPOS, cylinder_pieces, inside_qpos
+from scipy.spatial.transform import Rotation
+
+from dexter_lm.generation import GraspRefiner, RefineConfig, refine_prediction
+from dexter_lm.generation.predict import GraspPrediction
+from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.hand.kinematics import HandKinematics
+from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.hand.surface import HandSurface
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+STEERED = ("rh_thdistal", "rh_ffdistal", "rh_mfdistal")
+
+
+@pytest.fixture(scope="module")
+def pieces():
+    return cylinder_pieces()
+
+
+@pytest.fixture(scope="module")
+def cloud(pieces):
+    import trimesh
+
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(v, f) for v, f in pieces])
+    pts, _ = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    return np.asarray(pts)
+
+
+@pytest.fixture(scope="module")
+def proximity(pieces):
+    return HandObjectProximity(pieces)
+
+
+@pytest.fixture(scope="module")
+def wrap_contacts(proximity):
+    """The known wrap's own contacts: links within 5 mm and their closest object points."""
+    res = proximity.query(WRAP_QPOS[None])
+    near = np.flatnonzero(res.distance[0] < 0.005)
+    return [(CONTACT_LINKS[i], res.object_point[0, i]) for i in near]
+
+
+@pytest.fixture(scope="module")
+def refiner():
+    return GraspRefiner()
+
+
+def perturbed_wrap() -> np.ndarray:
+    """The wrap moved 2 cm and turned 11° about z: its links 2–4 cm off their contacts."""
+    q = WRAP_QPOS.copy()
+    q[:3] += [0.015, -0.01, 0.01]
+    r = Rotation.from_rotvec([0, 0, 0.2]) * Rotation.from_quat(np.r_[q[4:7], q[3]])
+    x, y, z, w = r.as_quat()
+    q[3:7] = [w, x, y, z]
+    return q
+
+
+def link_distances(qpos: np.ndarray, contacts) -> np.ndarray:
+    surface = HandSurface.sample(points_per_link=64, seed=0)
+    pts = surface.world_points(np.atleast_2d(qpos), HandKinematics()).numpy()[0]
+    return np.array([
+        np.linalg.norm(pts[surface.link_of_point == CONTACT_LINKS.index(link)] - p, axis=1).min()
+        for link, p in contacts
+    ])  # fmt: skip
+
+
+def test_steered_links_are_brought_to_their_points(refiner, cloud, wrap_contacts, proximity):
+    steer = [c for c in wrap_contacts if c[0] in STEERED]
+    start = perturbed_wrap()
+    before = link_distances(start, steer)
+    assert before.min() > 0.02, f"test setup: links must start far, got {before}"
+    out, stats = refiner.refine(start[None], cloud, contacts=[steer], steered=len(steer))
+    after = link_distances(out[0], steer)
+    assert np.median(after) < 0.01, after
+    assert (after < before / 2).all(), (before, after)
+    # and not by pushing the hand into the object (it started 2 cm deep)
+    assert -proximity.query(out).distance.min() < 0.006
+    assert stats["contact_mm"].shape == (1,) and np.isfinite(stats["contact_mm"]).all()
+
+
+def test_a_grasp_two_cm_inside_is_refined_into_one_that_holds(refiner, cloud, pieces, proximity):
+    from eval.api import SuccessTest
+    from eval.scene import GraspScene, SimOptions
+
+    scene = GraspScene(pieces, SimOptions(visual_meshes=False))
+    start = inside_qpos(0.02)
+    assert SuccessTest(scene).check(start).record["reason"] == "penetration"
+    out, _ = refiner.refine(start[None], cloud, contacts=None)  # no contacts: a w/o-ER model
+    assert np.linalg.norm(out[0, 3:7]) == pytest.approx(1.0)
+    settled = refiner.settle(out, proximity)
+    assert SuccessTest(scene).check(settled[0]).success
+
+
+def test_settle_backs_a_deep_grasp_out_and_it_still_holds(refiner, pieces, proximity):
+    from eval.api import SuccessTest
+    from eval.scene import GraspScene, SimOptions
+
+    deep = inside_qpos(0.006)
+    depth = -proximity.query(deep[None]).distance.min()
+    scene = GraspScene(pieces, SimOptions(visual_meshes=False))
+    assert depth > 0.005, f"test setup: {depth}"
+    settled = refiner.settle(deep[None], proximity)
+    assert -proximity.query(settled).distance.min() < 0.0025
+    assert SuccessTest(scene).check(settled[0]).success
+
+
+def test_refine_prediction_keeps_the_models_grasps(refiner, cloud, pieces, wrap_contacts):
+    start = np.stack([perturbed_wrap(), WRAP_QPOS])
+    steer = [c for c in wrap_contacts if c[0] in STEERED]
+    pred = GraspPrediction(
+        grasps=Grasp(start), actions=np.zeros((2, 4)), contacts=[steer, steer],
+        token_ids=[[], []], centre=np.zeros(3), stats={"parsed": 2},
+    )  # fmt: skip
+    out = refine_prediction(pred, cloud, pieces=pieces, steered=len(steer), refiner=refiner)
+    assert out.raw_grasps is pred.grasps and out.grasps.qpos.shape == (2, 29)
+    assert not np.allclose(out.grasps.qpos, start)
+    assert out.stats["parsed"] == 2 and out.stats["refine"]["settled"] is True
+    assert out.stats["refine"]["fit_contact_mm_median"] < 15
+
+
+def test_bad_input_is_named(refiner, cloud):
+    with pytest.raises(ValueError, match="qpos"):
+        refiner.refine(WRAP_QPOS, cloud)
+    with pytest.raises(ValueError, match="cloud"):
+        refiner.refine(WRAP_QPOS[None], cloud[:5])
+    bad = cloud.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        refiner.refine(WRAP_QPOS[None], bad)
+    with pytest.raises(ValueError, match="contacts"):
+        refiner.refine(WRAP_QPOS[None], cloud, contacts=[[], []])
+    with pytest.raises(ValueError, match="steps"):
+        GraspRefiner(RefineConfig(steps=0))
