@@ -43,6 +43,7 @@ def test_train_resume_generate(tmp_path, capsys):
     assert main(gen) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["grasps"] == 5 and report["parsed"] == 5
+    assert report["refine"]["settled"] is False  # a point cloud: fitted, not settled
     from dexter_lm.grasp.table import read_grasp_table
 
     table = read_grasp_table(out)
@@ -64,3 +65,8 @@ def test_train_resume_generate(tmp_path, capsys):
     assert main(mesh_gen) == 0
     t = read_grasp_table(tmp_path / "box.parquet")
     assert Path(t.object_path[0]).name == "box.obj" and len(t) == 2
+    assert t.extra["refined"]["settled"] is True  # a mesh: settled on its geometry
+    assert main([*mesh_gen[:-1], str(tmp_path / "raw.parquet"), "--no-refine"]) == 0
+    raw = read_grasp_table(tmp_path / "raw.parquet")
+    assert raw.extra["refined"] is None
+    assert not np.allclose(raw.grasps.qpos, t.grasps.qpos)

@@ -22,6 +22,12 @@ cloud .npy (P, 3) / .npz with a `points` array, in metres in the object frame (t
 run folder (its last checkpoint). Contacts are link[@x,y,z] in the object frame (metres); a
 position outside the model's contact range is an error. The output is a grasp table (parquet)
 that `dexter eval` reads.
+
+Refinement (on by default; --no-refine keeps the model's own grasps): each sampled grasp is
+fitted to the contacts it wrote (and the steering contacts, weighed higher) on the object cloud,
+then, for a mesh, settled on its exact geometry in MuJoCo (palm backed out of penetration,
+fingers closed until they touch). About 1-3 s per grasp on a CPU core. A point-cloud --object
+gets the cloud fit only.
 """
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -45,6 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     parser.add_argument(
         "--unconstrained", action="store_true", help="sample without the grammar (ablation)"
+    )
+    parser.add_argument(
+        "--refine",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="fit each grasp to its contacts and settle it on the mesh (default: on)",
     )
 
 
@@ -98,6 +110,19 @@ def load_object_points(path: Path, scale: float, n: int, seed: int) -> np.ndarra
     return pts * scale
 
 
+def load_object_pieces(path: Path, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The geometry the simulator collides: an OBJ's groups as convex pieces (a plain mesh is
+    one piece, collided as its hull), any other mesh as one piece."""
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+
+    if path.suffix.lower() == ".obj":
+        return load_convex_pieces(path, scale)
+    import trimesh
+
+    mesh = trimesh.load(path, force="mesh")
+    return [(np.asarray(mesh.vertices, dtype=np.float64) * scale, np.asarray(mesh.faces))]
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
     from transformers.utils import logging as hf_logging
@@ -136,6 +161,16 @@ def run(args: argparse.Namespace) -> int:
     if n == 0:
         raise ValueError("no sampled sequence parsed into a grasp (try without --unconstrained)")
     is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
+    refine_seconds = None
+    if args.refine:
+        from dexter_lm.generation.refine import refine_prediction
+
+        t1 = time.perf_counter()
+        pieces = load_object_pieces(args.object, args.scale) if is_mesh else None
+        pred = refine_prediction(
+            pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed
+        )
+        refine_seconds = time.perf_counter() - t1
     table = GraspTable(
         grasps=pred.grasps,
         object_id=[args.object.stem] * n,
@@ -144,7 +179,11 @@ def run(args: argparse.Namespace) -> int:
         contacts=[[(l, p) for l, p in cs if p is not None] for cs in pred.contacts],
         instruction=[args.instruction] * n,
         source="dexter-lm",
-        extra={"model": str(model_dir), "steering": list(args.contact)},
+        extra={
+            "model": str(model_dir),
+            "steering": list(args.contact),
+            "refined": pred.stats.get("refine"),
+        },
     )
     write_grasp_table(args.out, table)
     if not is_mesh:
@@ -167,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
                 "parsed": pred.stats["parsed"],
                 "seconds": round(seconds, 3),
                 "grasps_per_s": round(n / seconds, 2) if seconds > 0 else None,
+                "refine": pred.stats.get("refine"),
+                "refine_seconds": None if refine_seconds is None else round(refine_seconds, 3),
             }
         )
     )
