@@ -9,6 +9,8 @@ DESCRIPTION = """Regenerate the results of the README on a dataset built by the 
 the model against its w/o-ER ablation, a nearest-neighbour retrieval baseline and the
 dataset's own grasps on the held-out splits (unseen_obj, unseen_grasp, unseen_both), steering
 Steer-0 … Steer-5, robustness to partial + noisy clouds, and the real DexGraspNet objects.
+Each model row also comes refined ("+ refine": contact-guided fit on the cloud, then settled
+and closed on the object's convex pieces; see dexter_lm.generation.refine) unless --no-refine.
 Writes OUT/results.md (the tables) and OUT/results.json; judged grasps are kept per method
 under OUT, so a rerun resumes.
 
@@ -31,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--temperature", type=float, default=1.0, help="sampling, all methods")
+    parser.add_argument(
+        "--no-refine", action="store_true", help="skip the refined rows (faster; raw model only)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         workers=args.workers,
         seed=args.seed,
         temperature=args.temperature,
+        refine=not args.no_refine,
     )
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")

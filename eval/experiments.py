@@ -114,13 +114,22 @@ def generate_for_rows(
     clouds=None,
     seed: int = 0,
     temperature: float = 1.0,
+    refiner=None,
 ) -> tuple[np.ndarray, list, dict]:
-    """One sample per row (its instruction, optionally its first ``steer_k`` contacts)."""
+    """One sample per row (its instruction, optionally its first ``steer_k`` contacts).
+
+    With a :class:`~dexter_lm.generation.refine.GraspRefiner`, each grasp is refined: fitted
+    on the cloud, then settled on the object's convex pieces (full clouds only: a partial
+    cloud stands for a robot that has no mesh).
+    """
     from dexter_lm.generation.predict import predict_grasps
+    from dexter_lm.generation.refine import refine_prediction
 
     qpos, contacts, parse = [], [], {"sequences": 0, "parsed": 0}
+    pieces_cache: dict = {}
     for i, r in enumerate(rows):
-        points = objects[r["object_id"]].points if clouds is None else clouds[i]
+        obj = objects[r["object_id"]]
+        points = obj.points if clouds is None else clouds[i]
         steer = [(c["link"], np.asarray(c["point"])) for c in (r["contacts"] or [])[:steer_k]]
         pred = predict_grasps(
             model,
@@ -132,6 +141,24 @@ def generate_for_rows(
             temperature=temperature,
             seed=seed + i,
         )
+        if refiner is not None:
+            pieces = None
+            if clouds is None:
+                from dexter_lm.geometry.convex_obj import load_convex_pieces
+
+                key = (obj.mesh_path, obj.scale)
+                if key not in pieces_cache:
+                    pieces_cache[key] = load_convex_pieces(obj.mesh_path, obj.scale)
+                pieces = pieces_cache[key]
+            pred = refine_prediction(
+                pred,
+                np.asarray(points, np.float64),
+                normals=obj.normals if clouds is None else None,
+                pieces=pieces,
+                steered=len(steer),
+                refiner=refiner,
+                seed=seed + i,
+            )
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
         parse["sequences"] += pred.stats.get("sequences", 1)
@@ -227,6 +254,7 @@ def run_results(
     workers: int = 2,
     seed: int = 0,
     temperature: float = 1.0,
+    refine: bool = True,
 ) -> dict:
     from data_prep.dataset import load_grasp_dataset
 
@@ -235,6 +263,11 @@ def run_results(
     splits, objects = load_grasp_dataset(data_dir)
     model, processor = _load_model(model_path)
     woer = _load_model(woer_path) if woer_path else None
+    refiner = None
+    if refine:
+        from dexter_lm.generation.refine import GraspRefiner
+
+        refiner = GraspRefiner()
     results: dict = {"methods": {}, "steering": {}, "robustness": {}, "dexgraspnet": {}}
     for split in SPLITS:
         if split not in splits or len(splits[split]) == 0:
@@ -246,16 +279,27 @@ def run_results(
             model, processor, rows, objects, seed=seed, temperature=temperature
         )
         methods["model"] = (q, parse)
+        if refiner is not None:
+            q, _, parse = generate_for_rows(
+                model, processor, rows, objects, seed=seed, temperature=temperature,
+                refiner=refiner,
+            )  # fmt: skip
+            methods["model + refine"] = (q, parse)
         if woer is not None:
             q, _, parse = generate_for_rows(
                 *woer, rows, objects, seed=seed, temperature=temperature
             )
             methods["w/o ER"] = (q, parse)
+            if refiner is not None:
+                q, _, parse = generate_for_rows(
+                    *woer, rows, objects, seed=seed, temperature=temperature, refiner=refiner
+                )
+                methods["w/o ER + refine"] = (q, parse)
         methods["retrieval"] = (retrieval(rows, splits["train"], objects, seed), None)
         methods["dataset"] = (ref.grasps.qpos, None)
         for name, (qpos, parse) in methods.items():
             table = _table(rows, qpos, objects, name)
-            slug = f"{split}/{name.replace('/', '').replace(' ', '_')}"
+            slug = f"{split}/{_slug(name)}"
             force = judge(table, out / slug / "force", "force", workers, reference=ref)
             gtab = table.select(slice(0, gravity_per_split))
             gravity = judge(gtab, out / slug / "gravity", "gravity", workers)
@@ -272,27 +316,32 @@ def run_results(
                 results["steering"][f"steer_{k}"] = {"error": f"no row with {k} contacts"}
                 continue
             ref = _table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
-            try:
-                q, _, parse = generate_for_rows(
-                    model, processor, rows, objects, steer_k=k, seed=seed, temperature=temperature
+            for tag, ref_with in (("", None), ("+refine", refiner)):
+                if tag and ref_with is None:
+                    continue
+                key = f"steer_{k}{tag}"
+                try:
+                    q, _, parse = generate_for_rows(
+                        model, processor, rows, objects, steer_k=k, seed=seed,
+                        temperature=temperature, refiner=ref_with,
+                    )  # fmt: skip
+                except ValueError as err:  # a reference contact outside the model's range
+                    results["steering"][key] = {"error": str(err)}
+                    continue
+                force = judge(
+                    _table(rows, q, objects, f"steer{k}"),
+                    out / f"steer_{k}{_slug(tag)}",
+                    "force",
+                    workers,
+                    reference=ref,
                 )
-            except ValueError as err:  # a reference contact outside the model's range
-                results["steering"][f"steer_{k}"] = {"error": str(err)}
-                continue
-            force = judge(
-                _table(rows, q, objects, f"steer{k}"),
-                out / f"steer_{k}",
-                "force",
-                workers,
-                reference=ref,
-            )
-            d = steered_distances(rows, q, k)
-            entry = _summary(force, None, parse)
-            if d:
-                entry["steered_link_dist_mm_median"] = 1e3 * float(np.median(d))
-                entry["steered_within_1cm"] = float(np.mean(np.asarray(d) < 0.01))
-            results["steering"][f"steer_{k}"] = entry
-            print(f"steer {k}: {entry}", flush=True)
+                d = steered_distances(rows, q, k)
+                entry = _summary(force, None, parse)
+                if d:
+                    entry["steered_link_dist_mm_median"] = 1e3 * float(np.median(d))
+                    entry["steered_within_1cm"] = float(np.mean(np.asarray(d) < 0.01))
+                results["steering"][key] = entry
+                print(f"steer {k}{tag}: {entry}", flush=True)
     # robustness: partial + noisy clouds vs full, zero-shot
     if "unseen_obj" in splits and len(splits["unseen_obj"]):
         rows = _rows(splits["unseen_obj"], robust_rows, seed + 1)
@@ -301,11 +350,20 @@ def run_results(
             partial_noisy_cloud(np.asarray(objects[r["object_id"]].points, np.float64), rng)
             for r in rows
         ]
-        for name, cl in (("full", None), ("partial_noisy", clouds)):
+        # the full-cloud row of the refined pair is fitted on the cloud only, like the partial
+        full_points = [np.asarray(objects[r["object_id"]].points, np.float64) for r in rows]
+        variants = [("full", None, None), ("partial_noisy", clouds, None)]
+        if refiner is not None:
+            variants += [("full+refine", full_points, refiner), ("partial_noisy+refine", clouds,
+                                                                 refiner)]  # fmt: skip
+        for name, cl, ref_with in variants:
             q, _, parse = generate_for_rows(
-                model, processor, rows, objects, clouds=cl, seed=seed, temperature=temperature
+                model, processor, rows, objects, clouds=cl, seed=seed, temperature=temperature,
+                refiner=ref_with,
+            )  # fmt: skip
+            force = judge(
+                _table(rows, q, objects, name), out / f"robust_{_slug(name)}", "force", workers
             )
-            force = judge(_table(rows, q, objects, name), out / f"robust_{name}", "force", workers)
             results["robustness"][name] = _summary(force, None, parse)
         results["robustness"]["partial_fraction_of_points"] = float(
             np.mean([len(c) / len(objects[r["object_id"]].points) for c, r in zip(clouds, rows)])
@@ -313,8 +371,9 @@ def run_results(
         print(f"robustness: {results['robustness']}", flush=True)
     if dexgraspnet is not None and (dexgraspnet / "dataset").is_dir():
         results["dexgraspnet"] = _dexgraspnet_objects(
-            model, processor, dexgraspnet, out, workers, seed, temperature=temperature
-        )
+            model, processor, dexgraspnet, out, workers, seed, temperature=temperature,
+            refiner=refiner,
+        )  # fmt: skip
         print(f"dexgraspnet: {results['dexgraspnet']}", flush=True)
     results["temperature"] = temperature
     results["seconds"] = time.perf_counter() - t0
@@ -332,6 +391,7 @@ def _dexgraspnet_objects(
     seed: int,
     samples: int = 10,
     temperature: float = 1.0,
+    refiner=None,
 ) -> dict:
     """The real DexGraspNet objects, at their most common scale, as extra unseen objects."""
     from collections import Counter
@@ -351,17 +411,36 @@ def _dexgraspnet_objects(
         pred = predict_grasps(
             model, processor, points, f"Pick up the {cat}.", num_samples=samples, seed=seed
         )
-        gen = GraspTable(
-            grasps=pred.grasps,
-            object_id=[oid] * samples,
-            object_path=[path] * samples,
-            object_scale=scale,
-            category=[cat] * samples,
-            source="dexter-lm",
-        )
-        info = judge(gen, out / "dexgraspnet" / oid, "force", workers)
-        res[oid] = {"scale": scale, **_summary(info, None, None)}
+        res[oid] = {"scale": scale}
+        variants = [("", pred)]
+        if refiner is not None:
+            from dexter_lm.generation.refine import refine_prediction
+            from dexter_lm.geometry.convex_obj import load_convex_pieces
+
+            pieces = load_convex_pieces(path, scale)
+            variants.append(
+                ("refine", refine_prediction(pred, points, pieces=pieces, refiner=refiner))
+            )
+        for tag, p in variants:
+            gen = GraspTable(
+                grasps=p.grasps,
+                object_id=[oid] * samples,
+                object_path=[path] * samples,
+                object_scale=scale,
+                category=[cat] * samples,
+                source="dexter-lm",
+            )
+            info = judge(gen, out / "dexgraspnet" / oid / (tag or "raw"), "force", workers)
+            s = _summary(info, None, None)
+            if tag:
+                res[oid]["n"], res[oid]["success_force_refine"] = s["n"], s["success_force"]
+            else:
+                res[oid].update(s)
     return res
+
+
+def _slug(name: str) -> str:
+    return name.replace("/", "").replace(" + ", "_").replace("+", "_").replace(" ", "_")
 
 
 def _fmt(v, pct: bool = False) -> str:
@@ -393,16 +472,18 @@ def results_markdown(results: dict) -> str:
         lines += [
             "**Steering** (unseen objects; the reference grasp's first k contacts forced)",
             "",
-            "| k | n | success | steered link → point, median (mm) | within 1 cm | "
+            "| k | method | n | success | steered link → point, median (mm) | within 1 cm | "
             "Chamfer to reference (cm) |",
-            "|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|",
         ]
         for k, s in results["steering"].items():
+            num, _, tag = k.split("_")[1].partition("+")
+            method = "model + refine" if tag else "model"
             if "error" in s:
-                lines.append(f"| {k} | – | {s['error']} | | | |")
+                lines.append(f"| {num} | {method} | – | {s['error']} | | | |")
                 continue
             lines.append(
-                f"| {k.split('_')[1]} | {s['n']} | {_fmt(s['success_force'], True)} | "
+                f"| {num} | {method} | {s['n']} | {_fmt(s['success_force'], True)} | "
                 f"{_fmt(s.get('steered_link_dist_mm_median'))} | "
                 f"{_fmt(s.get('steered_within_1cm'), True)} | {_fmt(s.get('chamfer_cm'))} |"
             )
@@ -417,11 +498,12 @@ def results_markdown(results: dict) -> str:
             "| cloud | n | success | parse |",
             "|---|---|---|---|",
         ]
-        for name in ("full", "partial_noisy"):
+        for name in ("full", "partial_noisy", "full+refine", "partial_noisy+refine"):
             if name in rob:
                 s = rob[name]
+                label = name.replace("+refine", " + cloud fit")
                 lines.append(
-                    f"| {name} | {s['n']} | {_fmt(s['success_force'], True)} | "
+                    f"| {label} | {s['n']} | {_fmt(s['success_force'], True)} | "
                     f"{_fmt(s.get('parse_rate'), True)} |"
                 )
         lines.append("")
@@ -429,11 +511,14 @@ def results_markdown(results: dict) -> str:
         lines += [
             "**Real DexGraspNet objects** (unseen; 'Pick up the …')",
             "",
-            "| object | scale | n | success |",
-            "|---|---|---|---|",
+            "| object | scale | n | success (model) | success (model + refine) |",
+            "|---|---|---|---|---|",
         ]
         for oid, s in results["dexgraspnet"].items():
-            lines.append(f"| {oid} | {s['scale']} | {s['n']} | {_fmt(s['success_force'], True)} |")
+            lines.append(
+                f"| {oid} | {s['scale']} | {s['n']} | {_fmt(s['success_force'], True)} | "
+                f"{_fmt(s.get('success_force_refine'), True)} |"
+            )
         lines.append("")
     lines.append(f"Regenerated in {results.get('seconds', 0) / 60:.0f} min by `dexter results`.")
     return "\n".join(lines) + "\n"

@@ -39,9 +39,12 @@ def test_recipe_train_demo(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "report:" in printed
     report = (out / "report.md").read_text()
-    assert "success rate" in report and "parse rate: 8/8" in report
+    assert "| success |" in report and "parse rate: 8/8" in report
     demo = json.loads((out / "demo_info.json").read_text())
     assert demo["aggregate"]["n"] == 8 and 0.0 <= demo["aggregate"]["success_rate"] <= 1.0
+    assert set(demo["methods"]) == {"model", "model + refine"}
+    assert "| model + refine | 8 |" in report and "| model | 8 |" in report
+    assert {s["method"] for s in demo["steering"]} == {"model", "model + refine"}
     eval_info = json.loads((out / "eval" / "eval_info.json").read_text())
     assert len(eval_info["grasps"]) == 8
 
@@ -51,9 +54,11 @@ def test_recipe_train_demo(tmp_path, capsys):
                  "--steer-rows", "1", "--robust-rows", "1", "--workers", "1"]) == 0  # fmt: skip
     results = json.loads((res / "results.json").read_text())
     for split in results["methods"].values():
-        assert set(split) == {"model", "w/o ER", "retrieval", "dataset"}
+        assert set(split) == {"model", "w/o ER", "retrieval", "dataset", "model + refine",
+                              "w/o ER + refine"}  # fmt: skip
         assert split["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)  # its own reference
     assert "steer_0" in results["steering"] and "partial_noisy" in results["robustness"]
+    assert "steer_1+refine" in results["steering"] and "full+refine" in results["robustness"]
     assert "**Steering**" in (res / "results.md").read_text()
 
 

@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--temperature", type=float, default=1.0, help="sampling temperature")
     parser.add_argument("--render", type=int, default=3, help="best and worst renders (3 each)")
+    parser.add_argument(
+        "--refine",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="also judge the grasps after contact-guided refinement (default: on)",
+    )
 
 
 def _make_objects(out: Path, n: int) -> list:
@@ -89,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.objects.store import read_meta
     from dexter_lm.cli.generate_cmd import resolve_model_dir
     from dexter_lm.generation.predict import predict_grasps
+    from dexter_lm.generation.refine import refine_prediction
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.grasp.grasp import Grasp
     from dexter_lm.grasp.table import GraspTable, write_grasp_table
     from dexter_lm.hand.kinematics import HandKinematics
@@ -109,15 +117,25 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     kin = HandKinematics()
     surface = HandSurface.sample(points_per_link=64, seed=0)
-    rows: dict[str, list] = {
-        k: [] for k in ("qpos", "oid", "path", "cat", "instr", "gid", "contacts")
+    refiner = None
+    if args.refine:
+        from dexter_lm.generation.refine import GraspRefiner
+
+        refiner = GraspRefiner()
+    methods = ["model + refine", "model"] if args.refine else ["model"]
+    rows: dict[str, dict[str, list]] = {
+        m: {k: [] for k in ("qpos", "oid", "path", "cat", "instr", "gid", "contacts")}
+        for m in methods
     }
     steering: list[dict] = []
     parse = {"sequences": 0, "parsed": 0}
+    t_refine = 0.0
     for family, obj_dir in objects:
         meta = read_meta(obj_dir)
         with np.load(obj_dir / "points.npz") as data:
             points = data["points"].astype(np.float64)
+            normals = data["normals"].astype(np.float64) if "normals" in data else None
+        pieces = load_convex_pieces(obj_dir / "convex.obj") if refiner else None
         prompts = [(text, None) for text in INSTRUCTIONS[family]]
         prompts.append((INSTRUCTIONS[family][0], "point"))  # Steer-1 with a position
         prompts.append((INSTRUCTIONS[family][1], ["rh_ffdistal", "rh_thdistal"]))  # links only
@@ -144,40 +162,67 @@ def run(args: argparse.Namespace) -> int:
             parse["sequences"] += pred.stats.get("sequences", len(pred.grasps))
             parse["parsed"] += pred.stats.get("parsed", len(pred.grasps))
             tag = "free" if contacts is None else ("steer_point" if pi == 2 else "steer_links")
-            for k in range(len(pred.grasps)):
-                gid = f"{meta['object_id']}/{tag}/{pi}/{k}"
-                rows["qpos"].append(pred.grasps.qpos[k])
-                rows["oid"].append(meta["object_id"])
-                rows["path"].append(str((obj_dir / "convex.obj").resolve()))
-                rows["cat"].append(meta["category"])
-                rows["instr"].append(text)
-                rows["gid"].append(gid)
-                rows["contacts"].append(pred.contacts[k])
-            if tag == "steer_point":
-                # where did the steered link land? nearest point of its surface to the request
-                pts = surface.world_points(pred.grasps.qpos, kin).numpy()
-                own = pts[:, surface.link_of_point == CONTACT_LINKS.index(link)]
-                dists = np.linalg.norm(own - point, axis=2).min(axis=1)
-                steering.append({"object_id": meta["object_id"], "link": link,
-                                 "point": point.tolist(),
-                                 "median_dist_m": float(np.median(dists)),
-                                 "within_1cm": float(np.mean(dists < 0.01))})  # fmt: skip
+            by_method = {"model": pred.grasps.qpos}
+            if refiner is not None:
+                t0 = time.perf_counter()
+                fitted = refine_prediction(
+                    pred, points, normals=normals, pieces=pieces,
+                    steered=0 if contacts is None else len(contacts),
+                    refiner=refiner, seed=args.seed + pi,
+                )  # fmt: skip
+                t_refine += time.perf_counter() - t0
+                by_method["model + refine"] = fitted.grasps.qpos
+            for method, qpos in by_method.items():
+                r = rows[method]
+                for k in range(len(qpos)):
+                    r["qpos"].append(qpos[k])
+                    r["oid"].append(meta["object_id"])
+                    r["path"].append(str((obj_dir / "convex.obj").resolve()))
+                    r["cat"].append(meta["category"])
+                    r["instr"].append(text)
+                    r["gid"].append(f"{meta['object_id']}/{tag}/{pi}/{k}")
+                    r["contacts"].append(pred.contacts[k])
+                if tag == "steer_point":
+                    # where did the steered link land? nearest point of its surface to the request
+                    pts = surface.world_points(qpos, kin).numpy()
+                    own = pts[:, surface.link_of_point == CONTACT_LINKS.index(link)]
+                    dists = np.linalg.norm(own - point, axis=2).min(axis=1)
+                    steering.append({"object_id": meta["object_id"], "method": method,
+                                     "link": link, "point": point.tolist(),
+                                     "median_dist_m": float(np.median(dists)),
+                                     "within_1cm": float(np.mean(dists < 0.01))})  # fmt: skip
         print(f"  {meta['object_id']}: {len(prompts)} prompts × {args.samples} grasps")
-    table = GraspTable(
-        grasps=Grasp(np.asarray(rows["qpos"])), object_id=rows["oid"], object_path=rows["path"],
-        object_scale=1.0, grasp_id=rows["gid"], category=rows["cat"],
-        contacts=rows["contacts"], instruction=rows["instr"], source="dexter-lm",
-    )  # fmt: skip
-    write_grasp_table(out / "grasps.parquet", table)
+    tables = {}
+    for method, r in rows.items():
+        tables[method] = GraspTable(
+            grasps=Grasp(np.asarray(r["qpos"]).reshape(-1, 29)), object_id=r["oid"],
+            object_path=r["path"], object_scale=1.0, grasp_id=r["gid"], category=r["cat"],
+            contacts=r["contacts"], instruction=r["instr"], source="dexter-lm",
+            extra={"method": method},
+        )  # fmt: skip
+    main = methods[0]
+    write_grasp_table(out / "grasps.parquet", tables[main])
+    if refiner is not None:
+        write_grasp_table(out / "grasps_raw.parquet", tables["model"])
     t_gen = time.perf_counter() - t_start
-    print(f"generated {len(table)} grasps in {t_gen:.0f} s; judging in MuJoCo …")
-    info = evaluate_grasps(table, "force", workers=args.workers, out_dir=out / "eval",
-                           progress=True)  # fmt: skip
+    n = len(tables[main])
+    refined = f" (refinement {t_refine:.0f} s)" if refiner is not None else ""
+    print(f"generated {n} grasps in {t_gen:.0f} s{refined}; judging in MuJoCo …")
+    infos = {}
+    for method in methods:
+        folder = out / ("eval" if method == main else "eval_raw")
+        infos[method] = evaluate_grasps(tables[method], "force", workers=args.workers,
+                                        out_dir=folder, progress=True)  # fmt: skip
+    info = infos[main]
+    table = tables[main]
     records = {r["grasp_id"]: r for r in info["grasps"]} if "grasps" in info else {}
     renders = _render_best_worst(table, records, out, args.render)
+    summary = {m: infos[m]["aggregate"] for m in methods}
     _write_report(out, table, info, records, steering, parse, renders,
-                  time.perf_counter() - t_start)  # fmt: skip
-    print(f"success {info['aggregate']['success_rate']:.1%} of {info['aggregate']['n']}")
+                  time.perf_counter() - t_start, summary, t_refine)  # fmt: skip
+    for method in methods:
+        agg = infos[method]["aggregate"]
+        print(f"{method}: success {agg['success_rate']:.1%} of {agg['n']}")
     print(f"report: {(out / 'report.md').resolve()}")
     return 0
 
@@ -228,16 +273,32 @@ def _render_best_worst(table, records: dict, out: Path, k: int) -> list[dict]:
     return outs
 
 
-def _write_report(out, table, info, records, steering, parse, renders, seconds) -> None:
+def _write_report(out, table, info, records, steering, parse, renders, seconds, summary,
+                  refine_seconds) -> None:  # fmt: skip
     agg = info["aggregate"]
+    main = next(iter(summary))
     lines = ["# dexter-lm demo", "",
              f"{agg['n']} grasps generated by the model for {len(set(table.object_id))} objects "
              "it never saw, judged in MuJoCo with the force protocol (six 1 N pushes for 2 s; "
              "held = moved < 5 cm and turned < 15° in all six).", "",
-             f"- success rate: **{agg['success_rate']:.1%}**",
-             f"- parse rate: {parse['parsed']}/{parse['sequences']}",
-             f"- run time: {seconds:.0f} s", "", "## Per object", "",
-             "| object | grasps | success |", "|---|---|---|"]  # fmt: skip
+             "| method | grasps | success | penetration ok | mean max penetration | failures |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for method, a in summary.items():
+        pen = a.get("max_penetration_mm")
+        pen_s = "–" if pen is None or not np.isfinite(pen) else f"{pen:.1f} mm"
+        ok = a.get("penetration_ok_rate")
+        ok_s = "–" if ok is None else f"{ok:.0%}"
+        fails = ", ".join(f"{k} {v}" for k, v in a.get("reasons", {}).items() if k != "success")
+        lines.append(f"| {method} | {a['n']} | {a['success_rate']:.1%} | {ok_s} | {pen_s} | "
+                     f"{fails or '–'} |")  # fmt: skip
+    lines += ["", f"- parse rate: {parse['parsed']}/{parse['sequences']}",
+              f"- run time: {seconds:.0f} s"
+              + (f" (of which refinement {refine_seconds:.0f} s)" if len(summary) > 1 else ""),
+              "", "`model` is what the network wrote; `model + refine` fits each grasp to the "
+              "contacts it wrote on the object cloud, then settles it on the object in MuJoCo "
+              "(see the README). The tables below are for "
+              f"**{main}**.", "", "## Per object", "",
+              "| object | grasps | success |", "|---|---|---|"]  # fmt: skip
     by_obj: dict[str, list[bool]] = {}
     by_prompt: dict[tuple[str, str], list[bool]] = {}
     for i, gid in enumerate(table.grasp_id):
@@ -253,11 +314,14 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds) 
         lines.append(f"| {text} | {kind} | {len(oks)} | {np.mean(oks):.0%} |")
     if steering:
         lines += ["", "## Steering (Steer-1: thumb tip at a requested point)", "",
-                  "| object | median distance of the thumb to the point | within 1 cm |",
-                  "|---|---|---|"]  # fmt: skip
+                  "| object | method | median distance of the thumb to the point | within 1 cm |",
+                  "|---|---|---|---|"]  # fmt: skip
         for s in steering:
-            lines.append(f"| {s['object_id']} | {s['median_dist_m'] * 100:.1f} cm | "
-                         f"{s['within_1cm']:.0%} |")  # fmt: skip
+            lines.append(f"| {s['object_id']} | {s['method']} | {s['median_dist_m'] * 100:.1f} cm"
+                         f" | {s['within_1cm']:.0%} |")  # fmt: skip
+        for method in summary:
+            within = [s["within_1cm"] for s in steering if s["method"] == method]
+            lines.append(f"| all | {method} | | {np.mean(within):.0%} |")
     if renders:
         lines += ["", "## Best and worst grasps", ""]
         for r in renders:
@@ -271,6 +335,14 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds) 
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "demo_info.json").write_text(
         json.dumps(
-            {"aggregate": agg, "steering": steering, "parse": parse, "seconds": seconds}, indent=1
+            {
+                "aggregate": agg,
+                "methods": summary,
+                "steering": steering,
+                "parse": parse,
+                "seconds": seconds,
+                "refine_seconds": refine_seconds,
+            },
+            indent=1,
         )
     )
