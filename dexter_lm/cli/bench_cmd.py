@@ -15,6 +15,8 @@ JSON object: for each figure its value and the same-run ratio its issue names.
 
   generation  grasps/s at batch 32 (default model size), ratio to a matmul FLOP roofline
   training    tokens/s and peak memory of a default-size train step
+  refinement  grasps/s of contact-guided refinement (fit + settle) of 16 shipped-model grasps
+              of a cylinder, and its cost relative to sampling them, same run
   evaluation  force-protocol grasps judged per second with --workers, ratio to a bare mj_step
               loop over the same steps on the same scenes
   contacts    contact annotation grasps/s with --workers
@@ -78,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
 
     hf_logging.set_verbosity_error()
     hf_logging.disable_progress_bar()
-    only = set(args.only or ["generation", "training", "evaluation", "contacts", "synthesis"])
+    only = set(
+        args.only or ["generation", "training", "refinement", "evaluation", "contacts", "synthesis"]
+    )
     out: dict = {"load_average_1min": round(os.getloadavg()[0], 2), "workers": args.workers}
     dgn = _dexgraspnet_dir(args.dexgraspnet)
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -98,6 +102,10 @@ def run(args: argparse.Namespace) -> int:
             from dexter_lm.benchmarks.model import bench_training
 
             out["training"] = bench_training(threads=args.threads)
+        if "refinement" in only:
+            from dexter_lm.benchmarks.refine import bench_refinement
+
+            out["refinement"] = bench_refinement(threads=1)
         for name in ("evaluation", "contacts"):
             if name not in only:
                 continue

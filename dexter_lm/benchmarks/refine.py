@@ -1,0 +1,43 @@
+"""Refinement throughput: the shipped model's grasps of a cylinder, fitted and settled."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
+    """Grasps/s of sampling and of refining the same grasps (fit on the cloud, then settle on
+    the mesh), and refinement's cost relative to sampling, measured in the same run."""
+    import torch
+    import trimesh
+
+    from dexter_lm.cli.generate_cmd import resolve_model_dir
+    from dexter_lm.generation.predict import predict_grasps
+    from dexter_lm.generation.refine import GraspRefiner, refine_prediction
+    from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
+
+    torch.set_num_threads(threads)
+    model_dir = resolve_model_dir(None)
+    processor = DexterProcessor.from_pretrained(model_dir)
+    model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=32)
+    points = np.asarray(trimesh.sample.sample_surface(mesh, 4096, seed=0)[0], np.float64)
+    pieces = [(np.asarray(mesh.vertices), np.asarray(mesh.faces))]
+    refiner = GraspRefiner()
+    t0 = time.perf_counter()
+    pred = predict_grasps(model, processor, points, "Grasp the cylinder.", num_samples=samples)
+    gen_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    refine_prediction(pred, points, pieces=pieces, refiner=refiner)
+    refine_s = time.perf_counter() - t0
+    return {
+        "grasps": samples,
+        "threads": threads,
+        "steps": refiner.config.steps,
+        "generation_grasps_per_s": samples / gen_s,
+        "refine_grasps_per_s": samples / refine_s,
+        "refine_s_per_grasp": refine_s / samples,
+        "refine_cost_vs_generation": refine_s / gen_s,
+    }
