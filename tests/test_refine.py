@@ -77,12 +77,14 @@ def test_steered_links_are_brought_to_their_points(refiner, cloud, wrap_contacts
     before = link_distances(start, steer)
     assert before.min() > 0.02, f"test setup: links must start far, got {before}"
     out, stats = refiner.refine(start[None], cloud, contacts=[steer], steered=len(steer))
-    after = link_distances(out[0], steer)
+    assert stats["contact_mm"].shape == (1,) and np.isfinite(stats["contact_mm"]).all()
+    # settled on the exact object, the links stay near their points, and not by pushing the
+    # hand into the object (it started 2 cm deep)
+    settled = refiner.settle(out, proximity)
+    after = link_distances(settled[0], steer)
     assert np.median(after) < 0.01, after
     assert (after < before / 2).all(), (before, after)
-    # and not by pushing the hand into the object (it started 2 cm deep)
-    assert -proximity.query(out).distance.min() < 0.006
-    assert stats["contact_mm"].shape == (1,) and np.isfinite(stats["contact_mm"]).all()
+    assert -proximity.query(settled).distance.min() < 0.0025
 
 
 def test_a_grasp_two_cm_inside_is_refined_into_one_that_holds(refiner, cloud, pieces, proximity):

@@ -14,8 +14,12 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   1. make unseen procedural objects (new seeds of the training families),
   2. generate grasps for several instructions with the shipped default model,
   3. steer some with contact prompts (a link, or a link and a point on the object),
-  4. judge every grasp in MuJoCo (force protocol: six 1 N pushes, hold < 5 cm / 15 deg),
-  5. write a report folder: report.md, eval_info.json, plots, renders of the best and worst.
+  4. refine each grasp: fit it to the contacts it wrote (and the steering ones) on the
+     object's cloud, then settle it on the object in MuJoCo (--no-refine skips this),
+  5. judge every grasp in MuJoCo, the model's own and the refined ones side by side (force
+     protocol: six 1 N pushes, hold < 5 cm / 15 deg),
+  6. write a report folder: report.md, eval/eval_info.json (refined), eval_raw/ (the model's
+     own), plots, renders of the best and worst refined grasps.
 
 No network, no data set needed. About 5 minutes on 2 cores.
 

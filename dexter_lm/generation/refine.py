@@ -47,7 +47,7 @@ class RefineConfig:
     lr_translation: float = 2e-3  # m per step (Adam)
     lr_rotation: float = 1e-2  # rad per step
     lr_joints: float = 2e-2  # rad per step
-    w_contact: float = 1.0
+    w_contact: float = 3.0  # a user's contact: chosen on seen_val (Steer-1 within 1 cm 19 -> 50 %)
     w_model_contact: float = 0.3
     w_touch: float = 1.0
     w_penetration: float = 3.0
