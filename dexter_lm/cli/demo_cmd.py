@@ -21,7 +21,7 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   6. write a report folder: report.md, eval/eval_info.json (refined), eval_raw/ (the model's
      own), plots, renders of the best and worst refined grasps.
 
-No network, no data set needed. About 5 minutes on 2 cores.
+No network, no data set needed. About 2-3 minutes on 2 cores (2 min 19 s in the last run).
 
 Example:
   dexter demo --out demo_report
