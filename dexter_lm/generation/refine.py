@@ -192,6 +192,16 @@ class GraspRefiner:
         ``contacts[b]`` is grasp b's list of (link, xyz or None) in the object frame, None for
         a model without contacts; its first ``steered`` (or ``steered[b]``) came from the user.
         """
+        # the tensors here are small (B × ~550 points): extra OpenMP threads only spin-wait,
+        # and on a loaded machine they make the fit ~10× slower (measured: 49 s vs 5 s for 8)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self._refine(qpos, cloud, normals, contacts, steered, seed)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _refine(self, qpos, cloud, normals, contacts, steered, seed):
         cfg = self.config
         qpos = np.asarray(qpos, dtype=np.float64)
         if qpos.ndim != 2 or qpos.shape[1] != 29:
