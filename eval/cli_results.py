@@ -12,7 +12,8 @@ Steer-0 … Steer-5, robustness to partial + noisy clouds, and the real DexGrasp
 Each model row also comes refined ("+ refine": contact-guided fit on the cloud, then settled
 and closed on the object's convex pieces; see dexter_lm.generation.refine) unless --no-refine.
 Writes OUT/results.md (the tables) and OUT/results.json; judged grasps are kept per method
-under OUT, so a rerun resumes.
+under OUT, so a rerun resumes. Verdicts are reused by grasp id: after changing the model or the
+refiner, use a fresh OUT.
 
 Example:
   dexter results --data runs/data/dataset --model runs/model --woer runs/model_woer \

@@ -26,7 +26,7 @@ that `dexter eval` reads.
 Refinement (on by default; --no-refine keeps the model's own grasps): each sampled grasp is
 fitted to the contacts it wrote (and the steering contacts, weighed higher) on the object cloud,
 then, for a mesh, settled on its exact geometry in MuJoCo (palm backed out of penetration,
-fingers closed until they touch). About 1-3 s per grasp on a CPU core. A point-cloud --object
+fingers closed until they touch). About 0.5 s per grasp on one CPU core. A point-cloud --object
 gets the cloud fit only.
 """
 
