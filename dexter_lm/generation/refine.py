@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dexter_lm.grasp.rotation import matrix_to_quat
 from dexter_lm.hand.kinematics import HandKinematics
 from dexter_lm.hand.model import ShadowHand
 from dexter_lm.hand.names import CONTACT_LINKS, check_link, finger_of_link
@@ -95,14 +96,6 @@ def _axis_angle_matrix(v: torch.Tensor) -> torch.Tensor:
     s, c = torch.sin(theta)[..., None], torch.cos(theta)[..., None]
     eye = torch.eye(3, dtype=v.dtype).expand_as(K)
     return eye + s * K + (1 - c) * (K @ K)
-
-
-def _matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
-    """(B, 3, 3) → (B, 4) wxyz (via scipy, no gradient needed)."""
-    from scipy.spatial.transform import Rotation
-
-    xyzw = Rotation.from_matrix(R.detach().cpu().numpy()).as_quat()
-    return torch.as_tensor(xyzw[:, [3, 0, 1, 2]], dtype=R.dtype)
 
 
 class GraspRefiner:
@@ -331,7 +324,8 @@ class GraspRefiner:
         with torch.no_grad():
             pts, sd = points_and_sd()
             R = _axis_angle_matrix(rot) @ R0
-            out = torch.cat([t, _matrix_to_quat(R), q], dim=1).numpy()
+            quat = torch.as_tensor(matrix_to_quat(R.numpy()))
+            out = torch.cat([t, quat, q], dim=1).numpy()
             stats = {
                 "energy": energy.detach().numpy(),
                 "penetration_mm": 1e3 * torch.relu(-sd).amax(1).numpy(),
