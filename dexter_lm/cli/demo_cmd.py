@@ -103,11 +103,9 @@ def run(args: argparse.Namespace) -> int:
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.grasp.grasp import Grasp
     from dexter_lm.grasp.table import GraspTable, write_grasp_table
-    from dexter_lm.hand.kinematics import HandKinematics
-    from dexter_lm.hand.names import CONTACT_LINKS
-    from dexter_lm.hand.surface import HandSurface
     from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
     from eval.api import evaluate_grasps
+    from eval.experiments import steered_distances
 
     t_start = time.perf_counter()
     out = args.out
@@ -119,8 +117,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"model: {model_dir}")
     objects = _make_objects(out, args.objects)
     rng = np.random.default_rng(args.seed)
-    kin = HandKinematics()
-    surface = HandSurface.sample(points_per_link=64, seed=0)
     refiner = None
     if args.refine:
         from dexter_lm.generation.refine import GraspRefiner
@@ -188,9 +184,8 @@ def run(args: argparse.Namespace) -> int:
                     r["contacts"].append(pred.contacts[k])
                 if tag == "steer_point":
                     # where did the steered link land? nearest point of its surface to the request
-                    pts = surface.world_points(qpos, kin).numpy()
-                    own = pts[:, surface.link_of_point == CONTACT_LINKS.index(link)]
-                    dists = np.linalg.norm(own - point, axis=2).min(axis=1)
+                    asked = [{"contacts": [{"link": link, "point": point}]}] * len(qpos)
+                    dists = np.asarray(steered_distances(asked, qpos, 1))
                     steering.append({"object_id": meta["object_id"], "method": method,
                                      "link": link, "point": point.tolist(),
                                      "median_dist_m": float(np.median(dists)),
