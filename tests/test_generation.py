@@ -179,3 +179,21 @@ def test_hf_generate_with_grammar_processor(tiny, cloud):
     answer = out[0, prompt.shape[1] :].tolist()
     decoded = processor.decode(answer)
     assert decoded.action.shape == (29,)
+
+
+def test_sampling_threads_auto_and_restored(tiny, cloud):
+    from dexter_lm.generation.threads import auto_threads, torch_threads
+
+    model, processor = tiny
+    assert auto_threads(model) == 1  # a tiny CPU model decodes on one thread
+    before = torch.get_num_threads()
+    with torch_threads(2):
+        assert torch.get_num_threads() == 2
+        a = predict_grasps(model, processor, cloud, "hold", num_samples=4, seed=5)
+        assert torch.get_num_threads() == 2  # the caller's count is restored
+        b = predict_grasps(model, processor, cloud, "hold", num_samples=4, seed=5, num_threads=0)
+    assert torch.get_num_threads() == before
+    assert a.token_ids == b.token_ids  # thread count does not change what is sampled
+    with pytest.raises(ValueError, match="threads"):
+        with torch_threads(-1):
+            pass

@@ -75,7 +75,7 @@ def bench_generation(
     with tempfile.TemporaryDirectory() as tmp:
         _, model, processor, objects = _default_setup(Path(tmp) / "data")
     cloud = next(iter(objects.points.values())).astype(np.float64)
-    kw = dict(batch_size=batch_size, max_contacts=max_contacts, seed=0)
+    kw = dict(batch_size=batch_size, max_contacts=max_contacts, seed=0, num_threads=threads)
     predict_grasps(model, processor, cloud, "pick it up", num_samples=batch_size, **kw)  # warm
     t = time.perf_counter()
     pred = predict_grasps(model, processor, cloud, "pick it up", num_samples=num_samples, **kw)

@@ -48,7 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--scale", type=float, default=1.0, help="object scale (mesh × scale)")
     parser.add_argument("--cloud-points", type=int, default=10000, help="points sampled on a mesh")
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch threads for sampling (0: automatic, one thread for a small model on CPU, "
+        "where more only spin-wait; refinement always runs on one)",
+    )
     parser.add_argument(
         "--unconstrained", action="store_true", help="sample without the grammar (ablation)"
     )
@@ -124,7 +130,6 @@ def load_object_pieces(path: Path, scale: float) -> list[tuple[np.ndarray, np.nd
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
     from transformers.utils import logging as hf_logging
 
     from dexter_lm.generation.predict import predict_grasps
@@ -134,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
 
     hf_logging.set_verbosity_error()
     hf_logging.disable_progress_bar()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    if args.threads < 0:
+        raise ValueError(f"--threads: must be >= 0, got {args.threads}")
     if args.num_samples < 1:
         raise ValueError(f"--num-samples: must be >= 1, got {args.num_samples}")
     model_dir = resolve_model_dir(args.model)
@@ -155,6 +160,7 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         constrained=not args.unconstrained,
         seed=args.seed,
+        num_threads=args.threads or None,
     )
     seconds = time.perf_counter() - t0
     n = len(pred.grasps)

@@ -23,6 +23,7 @@ import torch
 from transformers import TopPLogitsWarper
 
 from dexter_lm.generation.grammar import AFTER_ACTIONS, GraspGrammar
+from dexter_lm.generation.threads import auto_threads, torch_threads
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
@@ -105,7 +106,6 @@ def steering_schedule(
     return schedule
 
 
-@torch.inference_mode()
 def predict_grasps(
     model: DexterForGraspGeneration,
     processor: DexterProcessor,
@@ -121,13 +121,51 @@ def predict_grasps(
     seed: int | None = 0,
     max_new_tokens: int | None = None,
     max_contacts: int | None = None,
+    num_threads: int | None = None,
 ) -> GraspPrediction:
     """Sample ``num_samples`` grasps for one object cloud ``points`` (P, 3) in the object frame.
 
     ``temperature=0`` is greedy. ``constrained=False`` samples without the grammar (for
     ablations): rows that fail to parse are then dropped and counted in ``stats``.
     ``max_contacts`` caps the contact section (default: every link at most once).
+    ``num_threads``: torch threads while sampling; None picks one thread for a small model on
+    CPU (more only spin-wait), 0 leaves torch's setting.
     """
+    threads = auto_threads(model) if num_threads is None else num_threads
+    with torch_threads(threads), torch.inference_mode():
+        return _sample(
+            model,
+            processor,
+            points,
+            instruction,
+            contacts,
+            num_samples,
+            temperature,
+            top_p,
+            batch_size=batch_size,
+            constrained=constrained,
+            seed=seed,
+            max_new_tokens=max_new_tokens,
+            max_contacts=max_contacts,
+        )
+
+
+def _sample(
+    model: DexterForGraspGeneration,
+    processor: DexterProcessor,
+    points: Any,
+    instruction: str,
+    contacts: Sequence[Any] | None,
+    num_samples: int,
+    temperature: float,
+    top_p: float,
+    *,
+    batch_size: int,
+    constrained: bool,
+    seed: int | None,
+    max_new_tokens: int | None,
+    max_contacts: int | None,
+) -> GraspPrediction:
     if num_samples < 1:
         raise ValueError(f"num_samples: must be >= 1, got {num_samples}")
     if temperature < 0:

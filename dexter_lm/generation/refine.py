@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dexter_lm.generation.threads import torch_threads
 from dexter_lm.grasp.rotation import matrix_to_quat
 from dexter_lm.hand.kinematics import HandKinematics
 from dexter_lm.hand.model import ShadowHand
@@ -187,12 +188,8 @@ class GraspRefiner:
         """
         # the tensors here are small (B × ~550 points): extra OpenMP threads only spin-wait,
         # and on a loaded machine they make the fit ~10× slower (measured: 49 s vs 5 s for 8)
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
+        with torch_threads(1):
             return self._refine(qpos, cloud, normals, contacts, steered, seed)
-        finally:
-            torch.set_num_threads(threads)
 
     def _refine(self, qpos, cloud, normals, contacts, steered, seed):
         cfg = self.config
