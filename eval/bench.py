@@ -59,7 +59,7 @@ def _bare_replay(task) -> float:
     timed. The difference to the evaluator's time is the evaluator's own overhead."""
     import mujoco
 
-    from eval.protocols import _DIR_VEC, DIRECTIONS
+    from eval.protocols import DIRECTION_VECTORS, DIRECTIONS
 
     key, jobs = task
     scene = _scene(key)
@@ -82,7 +82,7 @@ def _bare_replay(task) -> float:
         mujoco.mj_getState(m, d, state, spec)
         for name in DIRECTIONS[: job["directions"]]:
             mujoco.mj_setState(m, d, state, spec)
-            d.xfrc_applied[scene.object_body, :3] = force * np.asarray(_DIR_VEC[name])
+            d.xfrc_applied[scene.object_body, :3] = force * np.asarray(DIRECTION_VECTORS[name])
             for _ in range(500):
                 mujoco.mj_step(m, d)
         d.xfrc_applied[:] = 0

@@ -30,7 +30,7 @@ from eval.derive import unit_quat
 from eval.scene import GraspScene, rotation_angle_deg
 
 DIRECTIONS = ("+x", "-x", "+y", "-y", "+z", "-z")
-_DIR_VEC = {
+DIRECTION_VECTORS = {
     "+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0),
     "+z": (0, 0, 1), "-z": (0, 0, -1),
 }  # fmt: skip
@@ -135,7 +135,7 @@ def run_protocol(
     try:
         for name in DIRECTIONS:
             mujoco.mj_setState(m, d, state, spec)
-            vec = np.asarray(_DIR_VEC[name], dtype=np.float64)
+            vec = np.asarray(DIRECTION_VECTORS[name], dtype=np.float64)
             d.xfrc_applied[:] = 0.0
             if config.name == "force":
                 d.xfrc_applied[body, :3] = config.force_per_mass * scene.object_mass * vec
