@@ -81,22 +81,30 @@ def _valid_qpos(items) -> tuple[np.ndarray, list[str]]:
 def set_metrics_per_object(
     items, reference_items=None, enabled: tuple[str, ...] | None = None, feature_fn=None
 ) -> dict[str, dict]:
-    """Run the enabled set metrics per object (reference metrics only with references)."""
+    """Run the enabled set metrics per object (reference metrics only with references).
+
+    Grasps and references are grouped by (object, scale): a grasp of an object at one scale
+    is never compared with references at another. The result is keyed by object id, or by
+    ``"<object_id>@<scale>"`` for an object generated at several scales.
+    """
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from eval.metrics import REGISTRY, names
     from eval.metrics.set_level import SetHelper
 
     chosen = [n for n in names("set") if enabled is None or n in enabled]
-    by_obj: dict[str, list] = {}
+    by_key: dict[tuple[str, float], list] = {}
     for it in items:
-        by_obj.setdefault(it.object_id, []).append(it)
-    refs: dict[str, list] = {}
+        by_key.setdefault((it.object_id, _scale_key(it.scale)), []).append(it)
+    refs: dict[tuple[str, float], list] = {}
     for it in reference_items or []:
-        refs.setdefault(it.object_id, []).append(it)
+        refs.setdefault((it.object_id, _scale_key(it.scale)), []).append(it)
+    scales: dict[str, int] = {}
+    for obj, _ in by_key:
+        scales[obj] = scales.get(obj, 0) + 1
     out: dict[str, dict] = {}
-    for obj, group in by_obj.items():
+    for (obj, scale), group in by_key.items():
         gen, gen_ids = _valid_qpos(group)
-        ref, ref_ids = _valid_qpos(refs.get(obj, []))
+        ref, ref_ids = _valid_qpos(refs.get((obj, scale), []))
         helper = SetHelper(None, feature_fn)
         res: dict = {}
         for name in chosen:
@@ -109,8 +117,13 @@ def set_metrics_per_object(
                 res.update(metric.fn(gen, ref, gen_ids, ref_ids, helper))
             except Exception as err:
                 res[f"{name}_error"] = f"{type(err).__name__}: {err}"
-        out[obj] = res
+        out[obj if scales[obj] == 1 else f"{obj}@{scale:g}"] = res
     return out
+
+
+def _scale_key(scale: float) -> float:
+    # scales come from float32 parquet columns and float64 tables: compare them to 1e-6
+    return round(float(scale), 6)
 
 
 def build_info(
@@ -128,6 +141,10 @@ def build_info(
         per_object[obj] = summarize_records(recs)
         if set_metrics and obj in set_metrics:
             per_object[obj]["set_metrics"] = set_metrics[obj]
+        elif set_metrics:
+            at = {k.split("@", 1)[1]: v for k, v in set_metrics.items() if k.startswith(obj + "@")}
+            if at:
+                per_object[obj]["set_metrics"] = at  # per scale
     aggregate = summarize_records(records)
     keys: list[str] = []
     if set_metrics:

@@ -81,3 +81,29 @@ def test_metric_switches():
     assert resolve(["q1", "contact"], None) == ("q1", "contact")
     with pytest.raises(ValueError, match="unknown metric"):
         resolve(None, ["nope"])
+
+
+def test_set_metrics_pair_references_by_object_and_scale():
+    from eval.judge import EvalItem
+    from eval.report import build_info, set_metrics_per_object
+
+    def items(prefix, scale, qs):
+        return [EvalItem(f"{prefix}{i}", "cyl", "unused.obj", scale, q) for i, q in enumerate(qs)]
+
+    good = np.repeat(WRAP_QPOS[None], 4, 0)
+    far = good.copy()
+    far[:, :3] += [0.05, 0, 0]
+    # references exist at scale 1 only; at scale 1 the generated grasps equal them
+    gen = items("a", 1.0, good) + items("b", 0.8, far)
+    ref = items("r", 1.0, good)
+    out = set_metrics_per_object(gen, ref, ("chamfer", "diversity"))
+    assert set(out) == {"cyl@1", "cyl@0.8"}
+    assert out["cyl@1"]["chamfer_cm"] == pytest.approx(0, abs=1e-6)
+    assert "chamfer_cm" not in out["cyl@0.8"]  # no references at that scale: not compared
+    assert "std_translation_m" in out["cyl@0.8"]
+    # one scale: keyed by the object id, as before
+    single = set_metrics_per_object(items("a", 1.0, good), ref, ("chamfer",))
+    assert set(single) == {"cyl"}
+    records = [{"object_id": "cyl", "grasp_type": "Wrap", "success": True}]
+    info = build_info(records, {}, out)
+    assert set(info["per_object"]["cyl"]["set_metrics"]) == {"1", "0.8"}
