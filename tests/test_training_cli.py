@@ -64,9 +64,30 @@ def test_train_resume_generate(tmp_path, capsys):
                 "--out", str(tmp_path / "box.parquet")]  # fmt: skip
     assert main(mesh_gen) == 0
     t = read_grasp_table(tmp_path / "box.parquet")
-    assert Path(t.object_path[0]).name == "box.obj" and len(t) == 2
+    # a plain mesh: its convex pieces (here the box's own hull) are written beside the table
+    assert Path(t.object_path[0]).name == "box.convex.obj" and len(t) == 2
     assert t.extra["refined"]["settled"] is True  # a mesh: settled on its geometry
     assert main([*mesh_gen[:-1], str(tmp_path / "raw.parquet"), "--no-refine"]) == 0
     raw = read_grasp_table(tmp_path / "raw.parquet")
     assert raw.extra["refined"] is None
     assert not np.allclose(raw.grasps.qpos, t.grasps.qpos)
+
+    # an L of two boxes: two convex components, two pieces (hulls, no CoACD needed), and an
+    # OBJ of groups is used as it is
+    a = trimesh.creation.box(extents=(0.08, 0.03, 0.03))
+    b = trimesh.creation.box(extents=(0.03, 0.03, 0.08))
+    b.apply_translation((0.025, 0, 0.055))
+    trimesh.util.concatenate([a, b]).export(tmp_path / "ell.stl")
+    ell = [*mesh_gen[:4], str(tmp_path / "ell.stl"), *mesh_gen[5:-1], str(tmp_path / "e.parquet")]
+    assert main(ell) == 0
+    e = read_grasp_table(tmp_path / "e.parquet")
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+
+    assert Path(e.object_path[0]).name == "e.convex.obj"
+    assert len(load_convex_pieces(e.object_path[0])) == 2
+    again = [*ell[:4], e.object_path[0], *ell[5:-1], str(tmp_path / "f.parquet")]
+    assert main(again) == 0
+    assert read_grasp_table(tmp_path / "f.parquet").object_path[0] == e.object_path[0]
+    flat = [*ell[:-1], str(tmp_path / "h.parquet"), "--no-decompose", "--no-refine"]
+    assert main(flat) == 0  # one hull, still as an OBJ the evaluator reads
+    assert len(load_convex_pieces(read_grasp_table(tmp_path / "h.parquet").object_path[0])) == 1

@@ -28,6 +28,13 @@ fitted to the contacts it wrote (and the steering contacts, weighed higher) on t
 then, for a mesh, settled on its exact geometry in MuJoCo (palm backed out of penetration,
 fingers closed until they touch). About 0.5 s per grasp on one CPU core. A point-cloud --object
 gets the cloud fit only.
+
+Collision geometry: MuJoCo collides every mesh as its convex hull, so a plain mesh (no convex
+pieces in it) is first split into convex pieces (its convex parts as their hulls, the rest by
+CoACD, cached per machine; seconds to a minute the first time). The pieces are written next to
+--out as OUT_STEM.convex.obj and the table points there, so `dexter eval` collides the same
+geometry. An OBJ of `o`/`g` groups is taken as convex pieces already (DexGraspNet's
+decomposed.obj, `dexter prep objects`' convex.obj). --no-decompose collides the mesh as one hull.
 """
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -63,6 +70,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="fit each grasp to its contacts and settle it on the mesh (default: on)",
+    )
+    parser.add_argument(
+        "--decompose",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="split a plain mesh into convex pieces for the simulator (default: on)",
     )
 
 
@@ -116,17 +129,31 @@ def load_object_points(path: Path, scale: float, n: int, seed: int) -> np.ndarra
     return pts * scale
 
 
-def load_object_pieces(path: Path, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The geometry the simulator collides: an OBJ's groups as convex pieces (a plain mesh is
-    one piece, collided as its hull), any other mesh as one piece."""
+def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
+    """The OBJ the simulator collides for mesh ``path``: the file itself when it holds convex
+    pieces (or ``decompose`` is off), else its convex pieces written to ``OUT_STEM.convex.obj``."""
     from dexter_lm.geometry.convex_obj import load_convex_pieces
 
-    if path.suffix.lower() == ".obj":
-        return load_convex_pieces(path, scale)
+    is_obj = path.suffix.lower() == ".obj"
+    if is_obj and (not decompose or len(load_convex_pieces(path)) > 1):
+        return path
     import trimesh
 
+    from data_prep.objects.convex import convex_pieces, default_cache_dir, write_convex_obj
+
     mesh = trimesh.load(path, force="mesh")
-    return [(np.asarray(mesh.vertices, dtype=np.float64) * scale, np.asarray(mesh.faces))]
+    if decompose:
+        print(f"decomposing {path.name} into convex pieces (cached in {default_cache_dir()})",
+              file=sys.stderr)  # fmt: skip
+    try:
+        # without decompose a non-OBJ mesh still becomes an OBJ (its hull) the evaluator reads
+        pieces = convex_pieces(mesh, convex=None if decompose else True)
+    except ValueError as err:
+        raise ValueError(f"--object: {err}") from None
+    target = out.with_name(out.stem + ".convex.obj")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    write_convex_obj(target, pieces)
+    return target
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,6 +172,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--num-samples: must be >= 1, got {args.num_samples}")
     model_dir = resolve_model_dir(args.model)
     points = load_object_points(args.object, args.scale, args.cloud_points, args.seed)
+    is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
+    collide = collision_mesh(args.object, args.out, args.decompose) if is_mesh else None
     processor = DexterProcessor.from_pretrained(model_dir)
     model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
     t0 = time.perf_counter()
@@ -166,13 +195,14 @@ def run(args: argparse.Namespace) -> int:
     n = len(pred.grasps)
     if n == 0:
         raise ValueError("no sampled sequence parsed into a grasp (try without --unconstrained)")
-    is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
     refine_seconds = None
     if args.refine:
         from dexter_lm.generation.refine import refine_prediction
 
         t1 = time.perf_counter()
-        pieces = load_object_pieces(args.object, args.scale) if is_mesh else None
+        from dexter_lm.geometry.convex_obj import load_convex_pieces
+
+        pieces = load_convex_pieces(collide, args.scale) if collide else None
         pred = refine_prediction(
             pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed
         )
@@ -180,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
     table = GraspTable(
         grasps=pred.grasps,
         object_id=[args.object.stem] * n,
-        object_path=[str(args.object.resolve()) if is_mesh else ""] * n,
+        object_path=[str(collide.resolve()) if collide else ""] * n,
         object_scale=np.full(n, args.scale),
         contacts=[[(l, p) for l, p in cs if p is not None] for cs in pred.contacts],
         instruction=[args.instruction] * n,
@@ -197,12 +227,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"note: {note}; pass the object's convex-pieces OBJ to simulate them", file=sys.stderr
         )
-    elif args.object.suffix.lower() != ".obj" or "o convex_" not in args.object.read_text(
-        errors="ignore"
-    ):
-        print("note: `dexter eval` collides this mesh as one convex hull; for a non-convex "
-              "object, make convex pieces first (`dexter prep objects --mesh-dir DIR`) and "
-              "pass its objects/<id>/convex.obj", file=sys.stderr)  # fmt: skip
+    elif not args.decompose:
+        print("note: `dexter eval` collides this mesh as one convex hull (--no-decompose)",
+              file=sys.stderr)  # fmt: skip
     print(
         json.dumps(
             {
