@@ -64,8 +64,7 @@ def test_train_resume_generate(tmp_path, capsys):
                 "--out", str(tmp_path / "box.parquet")]  # fmt: skip
     assert main(mesh_gen) == 0
     t = read_grasp_table(tmp_path / "box.parquet")
-    # a plain mesh: its convex pieces (here the box's own hull) are written beside the table
-    assert Path(t.object_path[0]).name == "box.convex.obj" and len(t) == 2
+    assert Path(t.object_path[0]).name == "box.obj" and len(t) == 2  # convex: used as it is
     assert t.extra["refined"]["settled"] is True  # a mesh: settled on its geometry
     assert main([*mesh_gen[:-1], str(tmp_path / "raw.parquet"), "--no-refine"]) == 0
     raw = read_grasp_table(tmp_path / "raw.parquet")
@@ -91,3 +90,9 @@ def test_train_resume_generate(tmp_path, capsys):
     flat = [*ell[:-1], str(tmp_path / "h.parquet"), "--no-decompose", "--no-refine"]
     assert main(flat) == 0  # one hull, still as an OBJ the evaluator reads
     assert len(load_convex_pieces(read_grasp_table(tmp_path / "h.parquet").object_path[0])) == 1
+    # a non-convex group (a part-labelled OBJ) is not mistaken for a convex piece
+    from dexter_lm.cli.generate_cmd import collision_mesh
+
+    trimesh.util.concatenate([a, b]).export(tmp_path / "ell.obj")
+    pieces = collision_mesh(tmp_path / "ell.obj", tmp_path / "g.parquet", decompose=True)
+    assert pieces.name == "g.convex.obj" and len(load_convex_pieces(pieces)) == 2

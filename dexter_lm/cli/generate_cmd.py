@@ -135,7 +135,9 @@ def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     from dexter_lm.geometry.convex_obj import load_convex_pieces
 
     is_obj = path.suffix.lower() == ".obj"
-    if is_obj and (not decompose or len(load_convex_pieces(path)) > 1):
+    # a part-labelled OBJ (a mug's `o body`, `o handle`) has groups too: only groups that are
+    # each convex are taken as the simulator's pieces
+    if is_obj and (not decompose or all(_is_convex(v, f) for v, f in load_convex_pieces(path))):
         return path
     import trimesh
 
@@ -154,6 +156,23 @@ def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     write_convex_obj(target, pieces)
     return target
+
+
+def _is_convex(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-3) -> bool:
+    """Every face lies on the piece's convex hull (its centroid within ``tolerance`` metres of
+    the hull's surface): true of a hull, false of a cup's inside or an L's inner corner."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(vertices) < 4 or len(faces) == 0:
+        return False
+    try:
+        hull = ConvexHull(vertices)
+    except QhullError:  # flat or degenerate
+        return False
+    centroids = vertices[faces].mean(1)
+    # facet planes: normal · x + offset <= 0 inside; the max is minus the distance to the surface
+    depth = (centroids @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
+    return bool((depth > -tolerance).all())
 
 
 def run(args: argparse.Namespace) -> int:
