@@ -209,7 +209,7 @@ def _summary(force: dict, gravity: dict | None, parse: dict | None) -> dict:
         g = gravity["aggregate"]
         out["gravity_all6"] = g.get("all_six_rate")
         out["gravity_any"] = g.get("any_of_six_rate")
-    names = {"q1": "q1", "max_penetration_mm": "max_penetration_mm",
+    names = {"q1": "q1", "q1_bench": "q1_bench", "max_penetration_mm": "max_penetration_mm",
              "contact_distance_mm": "contact_distance_mm", "chamfer_cm": "chamfer_cm",
              "diversity_translation": "std_translation_m", "diversity_rotation": "std_rotation_rad",
              "diversity_joints": "std_joints_rad"}  # fmt: skip
@@ -456,14 +456,16 @@ def results_markdown(results: dict) -> str:
             f"**{split}**",
             "",
             "| method | n | success (force, all 6) | gravity all 6 | gravity ≥ 1 of 6 | Q1 | "
-            "max pen. (mm) | contact dist. (mm) | Chamfer (cm) | diversity (joints, rad) | parse |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "Q1 (DGB) | max pen. (mm) | contact dist. (mm) | Chamfer (cm) | "
+            "diversity (joints, rad) | parse |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, s in methods.items():
             lines.append(
                 f"| {name} | {s['n']} | {_fmt(s['success_force'], True)} | "
                 f"{_fmt(s.get('gravity_all6'), True)} | {_fmt(s.get('gravity_any'), True)} | "
-                f"{_fmt(s.get('q1'))} | {_fmt(s.get('max_penetration_mm'))} | "
+                f"{_fmt(s.get('q1'))} | {_fmt(s.get('q1_bench'))} | "
+                f"{_fmt(s.get('max_penetration_mm'))} | "
                 f"{_fmt(s.get('contact_distance_mm'))} | {_fmt(s.get('chamfer_cm'))} | "
                 f"{_fmt(s.get('diversity_joints'))} | {_fmt(s.get('parse_rate'), True)} |"
             )

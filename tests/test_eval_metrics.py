@@ -38,10 +38,19 @@ def test_q1_positive_for_an_enclosing_grasp_zero_for_one_side():
     one_side = q1_metric(pts[:1].repeat(3, 0) + [[0, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
                          normals[:1].repeat(3, 0))  # fmt: skip
     assert one_side == 0.0
+    # DexGraspBench's convention: the same verdicts, and no dependence on the object's size
+    from eval.metrics.grasp_level import q1_bench_metric
+
+    small, big = q1_bench_metric(pts, normals), q1_bench_metric(pts * 10, normals)
+    assert small > 0 and small == pytest.approx(big, rel=1e-4)
+    assert q1_bench_metric(pts[:1].repeat(2, 0) + [[0, 0, 0], [0, 0.01, 0]],
+                           normals[:1].repeat(2, 0)) == 0.0  # fmt: skip
 
 
 def test_grasp_metrics_separate_good_far_and_deep(scene):
     good, far, deep = (_metrics(scene, q) for q in (WRAP_QPOS, away_qpos(), inside_qpos()))
+    # at DexGraspBench's halved friction (0.3) this DexGraspNet wrap is not force closure
+    assert good["q1_bench"] == 0.0 and far["q1_bench"] == 0.0
     assert good["contact_count"] >= 10 and far["contact_count"] == 0
     assert good["contact_distance_mm"] < 1.0 < far["contact_distance_mm"]
     assert good["q1"] > 0 and far["q1"] == 0

@@ -18,6 +18,7 @@ VOXEL = 0.005  # Diffangle-Grasp's 0.5 cm voxels
 Q1_CONTACT_DISTANCE = 0.01  # contacts within 1 cm count for Q1 (DexGYS's script)
 Q1_EDGES = 8
 Q1_FRICTION = 0.6  # the simulator's sliding friction
+Q1_BENCH_FRICTION = 0.3  # DexGraspBench: half its simulator's 0.6
 VALID_Q1_MAX_PENETRATION = 0.005
 CONTACT_THRESHOLD = 0.005
 
@@ -114,8 +115,25 @@ def q1_metric(points: np.ndarray, normals: np.ndarray, mu: float = Q1_FRICTION,
     """
     if len(points) < 2:
         return 0.0
+    return _wrench_ball(np.asarray(points, np.float64), normals, mu, edges)
+
+
+def q1_bench_metric(points: np.ndarray, normals: np.ndarray, mu: float = Q1_BENCH_FRICTION,
+                    edges: int = Q1_EDGES) -> float:  # fmt: skip
+    """Q1 in DexGraspBench's convention: lever arms from the contacts' centroid, divided by
+    their mean length (so the figure does not depend on the object's size), and friction half
+    the simulator's (it leaves room for error). Comparable with DexGraspBench's Q1 figures
+    (which report 2 - this radius)."""
+    if len(points) < 2:
+        return 0.0
+    r = np.asarray(points, np.float64) - np.mean(points, axis=0)
+    r /= np.linalg.norm(r, axis=1).mean() + 1e-6
+    return _wrench_ball(r, normals, mu, edges)
+
+
+def _wrench_ball(levers: np.ndarray, normals: np.ndarray, mu: float, edges: int) -> float:
     wrenches = []
-    for p, n in zip(points, normals):
+    for p, n in zip(levers, normals):
         n = n / np.linalg.norm(n)
         t1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
         t1 /= np.linalg.norm(t1)
@@ -134,13 +152,15 @@ def q1_metric(points: np.ndarray, normals: np.ndarray, mu: float = Q1_FRICTION,
     return float(np.min(-offsets))
 
 
-@register("q1", "grasp", "Q1 (8-edge cones, contacts within 1 cm) and valid-Q1 (0 if pen > 5 mm)")
+@register("q1", "grasp", "Q1 (8-edge cones, contacts within 1 cm), valid-Q1 (0 if pen > 5 mm) "
+          "and Q1 in DexGraspBench's convention")  # fmt: skip
 def q1(ctx: GraspContext) -> dict:
     res = ctx.proximity
     near = res.distance[0] <= Q1_CONTACT_DISTANCE
-    value = q1_metric(res.object_point[0][near], res.normal[0][near])
+    points, normals = res.object_point[0][near], res.normal[0][near]
+    value = q1_metric(points, normals)
     valid = value if res.max_penetration[0] <= VALID_Q1_MAX_PENETRATION else 0.0
-    return {"q1": value, "valid_q1": valid}
+    return {"q1": value, "valid_q1": valid, "q1_bench": q1_bench_metric(points, normals)}
 
 
 @register("contact", "grasp", "mean per-finger minimum distance (mm) and links within 5 mm")
