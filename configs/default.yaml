@@ -15,7 +15,7 @@ optim:
   warmup_steps: 150
   scheduler: cosine
 train:
-  steps: 4000
+  steps: 1600
   batch_size: 16
   mixed_precision: "no"
   gradient_checkpointing: false
