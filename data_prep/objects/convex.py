@@ -112,6 +112,24 @@ def is_convex(mesh: trimesh.Trimesh, tolerance: float = 0.02) -> bool:
     return hull > 0 and abs(mesh.volume) >= (1 - tolerance) * hull
 
 
+def faces_on_hull(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-3) -> bool:
+    """Every face lies on the piece's convex hull (its centroid within ``tolerance`` of the
+    hull's surface): true of a hull, false of a cup's inside or an L's inner corner. Unlike
+    :func:`is_convex` it needs no watertight mesh, so it judges pieces read back from an OBJ."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    if len(vertices) < 4 or len(faces) == 0:
+        return False
+    try:
+        hull = ConvexHull(vertices)
+    except QhullError:  # flat or degenerate
+        return False
+    centroids = vertices[faces].mean(1)
+    # facet planes: normal · x + offset <= 0 inside; the max is minus the distance to the surface
+    depth = (centroids @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
+    return bool((depth > -tolerance).all())
+
+
 def _hull_piece(mesh: trimesh.Trimesh) -> Piece:
     hull = mesh.convex_hull
     return np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int64)

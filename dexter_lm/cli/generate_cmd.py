@@ -132,12 +132,13 @@ def load_object_points(path: Path, scale: float, n: int, seed: int) -> np.ndarra
 def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     """The OBJ the simulator collides for mesh ``path``: the file itself when it holds convex
     pieces (or ``decompose`` is off), else its convex pieces written to ``OUT_STEM.convex.obj``."""
+    from data_prep.objects.convex import faces_on_hull
     from dexter_lm.geometry.convex_obj import load_convex_pieces
 
     is_obj = path.suffix.lower() == ".obj"
     # a part-labelled OBJ (a mug's `o body`, `o handle`) has groups too: only groups that are
     # each convex are taken as the simulator's pieces
-    if is_obj and (not decompose or all(_is_convex(v, f) for v, f in load_convex_pieces(path))):
+    if is_obj and (not decompose or all(faces_on_hull(v, f) for v, f in load_convex_pieces(path))):
         return path
     import trimesh
 
@@ -156,23 +157,6 @@ def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     write_convex_obj(target, pieces)
     return target
-
-
-def _is_convex(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-3) -> bool:
-    """Every face lies on the piece's convex hull (its centroid within ``tolerance`` metres of
-    the hull's surface): true of a hull, false of a cup's inside or an L's inner corner."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    if len(vertices) < 4 or len(faces) == 0:
-        return False
-    try:
-        hull = ConvexHull(vertices)
-    except QhullError:  # flat or degenerate
-        return False
-    centroids = vertices[faces].mean(1)
-    # facet planes: normal · x + offset <= 0 inside; the max is minus the distance to the surface
-    depth = (centroids @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
-    return bool((depth > -tolerance).all())
 
 
 def run(args: argparse.Namespace) -> int:
