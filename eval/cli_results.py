@@ -10,7 +10,9 @@ the model against its w/o-ER ablation, a nearest-neighbour retrieval baseline an
 dataset's own grasps on the held-out splits (unseen_obj, unseen_grasp, unseen_both), steering
 Steer-0 … Steer-5, robustness to partial + noisy clouds, and the real DexGraspNet objects.
 Each model row also comes refined ("+ refine": contact-guided fit on the cloud, then settled
-and closed on the object's convex pieces; see dexter_lm.generation.refine) unless --no-refine.
+and closed on the object's convex pieces; see dexter_lm.generation.refine) unless --no-refine,
+and ranked ("+ refine + rank": --candidates refined samples per row, the best kept by the Q1 of
+its settled contacts, no simulation; see dexter_lm.generation.rank) unless --candidates 1.
 Writes OUT/results.md (the tables) and OUT/results.json; judged grasps are kept per method
 under OUT, so a rerun resumes. Verdicts are reused by grasp id: after changing the model or the
 refiner, use a fresh OUT.
@@ -37,11 +39,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-refine", action="store_true", help="skip the refined rows (faster; raw model only)"
     )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=4,
+        help="refined samples per row for the '+ rank' rows, the best kept (1: no such rows)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from eval.experiments import run_results
 
+    if args.candidates < 1:
+        raise ValueError(f"--candidates: must be >= 1, got {args.candidates}")
     results = run_results(
         args.data,
         args.model,
@@ -56,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         temperature=args.temperature,
         refine=not args.no_refine,
+        candidates=args.candidates,
     )
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")

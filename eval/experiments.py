@@ -115,12 +115,15 @@ def generate_for_rows(
     seed: int = 0,
     temperature: float = 1.0,
     refiner=None,
+    candidates: int = 1,
 ) -> tuple[np.ndarray, list, dict]:
-    """One sample per row (its instruction, optionally its first ``steer_k`` contacts).
+    """One grasp per row (its instruction, optionally its first ``steer_k`` contacts).
 
     With a :class:`~dexter_lm.generation.refine.GraspRefiner`, each grasp is refined: fitted
     on the cloud, then settled on the object's convex pieces (full clouds only: a partial
-    cloud stands for a robot that has no mesh).
+    cloud stands for a robot that has no mesh). With ``candidates`` > 1 (refined, full
+    clouds), that many are sampled per row and the best by
+    :func:`~dexter_lm.generation.rank.grasp_scores` is kept.
     """
     from dexter_lm.generation.predict import predict_grasps
     from dexter_lm.generation.refine import refine_prediction
@@ -137,7 +140,7 @@ def generate_for_rows(
             np.asarray(points, np.float64),
             r["instruction"],
             contacts=steer or None,
-            num_samples=1,
+            num_samples=candidates if refiner is not None and clouds is None else 1,
             temperature=temperature,
             seed=seed + i,
         )
@@ -159,6 +162,13 @@ def generate_for_rows(
                 refiner=refiner,
                 seed=seed + i,
             )
+            if len(pred.grasps) > 1:
+                from dexter_lm.generation.rank import keep_best
+                from dexter_lm.hand.contact import HandObjectProximity
+
+                if ("prox",) + key not in pieces_cache:
+                    pieces_cache[("prox",) + key] = HandObjectProximity(pieces)
+                pred = keep_best(pred, pieces_cache[("prox",) + key], len(pred.grasps))
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
         parse["sequences"] += pred.stats.get("sequences", 1)
@@ -222,21 +232,23 @@ def _summary(force: dict, gravity: dict | None, parse: dict | None) -> dict:
 
 
 def steered_distances(rows, qpos: np.ndarray, k: int) -> list[float]:
-    """Distance of each steered link's surface to its requested point (m)."""
+    """Distance (m) of each steered link's collision surface to its requested point, exact on
+    the link's capsules and boxes (nearest surface samples overstate it on the palm, whose 64
+    samples lie ~2 cm apart)."""
     from dexter_lm.hand.kinematics import HandKinematics
+    from dexter_lm.hand.model import ShadowHand
     from dexter_lm.hand.names import CONTACT_LINKS
-    from dexter_lm.hand.surface import HandSurface
+    from dexter_lm.hand.surface import link_point_distance
 
-    kin, surface = HandKinematics(), HandSurface.sample(points_per_link=64, seed=0)
-    pts = surface.world_points(qpos, kin).numpy()
+    kin, hand = HandKinematics(), ShadowHand()
+    qpos = np.atleast_2d(qpos)
     out = []
     for i, r in enumerate(rows):
         for c in (r["contacts"] or [])[:k]:
-            li = CONTACT_LINKS.index(c["link"]) if c["link"] in CONTACT_LINKS else None
-            if li is None:
+            if c["link"] not in CONTACT_LINKS:
                 continue
-            own = pts[i][surface.link_of_point == li]
-            out.append(float(np.min(np.linalg.norm(own - np.asarray(c["point"]), axis=1))))
+            point = np.asarray(c["point"], np.float64)[None]
+            out.append(float(link_point_distance(qpos[i : i + 1], c["link"], point, kin, hand)[0]))
     return out
 
 
@@ -255,6 +267,7 @@ def run_results(
     seed: int = 0,
     temperature: float = 1.0,
     refine: bool = True,
+    candidates: int = 4,
 ) -> dict:
     from data_prep.dataset import load_grasp_dataset
 
@@ -285,6 +298,12 @@ def run_results(
                 refiner=refiner,
             )  # fmt: skip
             methods["model + refine"] = (q, parse)
+            if candidates > 1:
+                q, _, parse = generate_for_rows(
+                    model, processor, rows, objects, seed=seed, temperature=temperature,
+                    refiner=refiner, candidates=candidates,
+                )  # fmt: skip
+                methods["model + refine + rank"] = (q, parse)
         if woer is not None:
             q, _, parse = generate_for_rows(
                 *woer, rows, objects, seed=seed, temperature=temperature
@@ -295,6 +314,12 @@ def run_results(
                     *woer, rows, objects, seed=seed, temperature=temperature, refiner=refiner
                 )
                 methods["w/o ER + refine"] = (q, parse)
+                if candidates > 1:
+                    q, _, parse = generate_for_rows(
+                        *woer, rows, objects, seed=seed, temperature=temperature,
+                        refiner=refiner, candidates=candidates,
+                    )  # fmt: skip
+                    methods["w/o ER + refine + rank"] = (q, parse)
         methods["retrieval"] = (retrieval(rows, splits["train"], objects, seed), None)
         methods["dataset"] = (ref.grasps.qpos, None)
         for name, (qpos, parse) in methods.items():

@@ -51,11 +51,13 @@ def test_recipe_train_demo(tmp_path, capsys):
     res = tmp_path / "results"
     assert main(["results", "--data", str(data / "dataset"), "--model", str(run), "--woer",
                  str(run), "--out", str(res), "--per-split", "2", "--gravity-per-split", "1",
-                 "--steer-rows", "1", "--robust-rows", "1", "--workers", "1"]) == 0  # fmt: skip
+                 "--steer-rows", "1", "--robust-rows", "1", "--workers", "1",
+                 "--candidates", "2"]) == 0  # fmt: skip
     results = json.loads((res / "results.json").read_text())
     for split in results["methods"].values():
         assert set(split) == {"model", "w/o ER", "retrieval", "dataset", "model + refine",
-                              "w/o ER + refine"}  # fmt: skip
+                              "w/o ER + refine", "model + refine + rank",
+                              "w/o ER + refine + rank"}  # fmt: skip
         assert split["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)  # its own reference
     assert "steer_0" in results["steering"] and "partial_noisy" in results["robustness"]
     assert "steer_1+refine" in results["steering"] and "full+refine" in results["robustness"]

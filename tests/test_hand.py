@@ -123,3 +123,39 @@ def test_joint_name_maps():
         names.check_link("rh_wrist")
     assert names.finger_of_link("rh_thdistal") == "th"
     assert names.finger_of_link("rh_palm") == "palm"
+
+
+def test_link_point_distance_is_exact_where_samples_are_coarse():
+    """Against 4,000 surface samples per link: the exact distance agrees within the sampling
+    error, and on the palm it is well below what 64 samples (the old steering metric) say."""
+    import torch
+
+    from dexter_lm.hand.kinematics import HandKinematics
+    from dexter_lm.hand.names import CONTACT_LINKS
+    from dexter_lm.hand.surface import HandSurface, link_point_distance
+
+    rng = np.random.default_rng(0)
+    q = np.zeros((1, 29))
+    q[0, 3] = 1.0
+    q[0, 7:] = rng.uniform(0, 0.5, 22)
+    kin = HandKinematics(dtype=torch.float64)
+    dense = HandSurface.sample(points_per_link=4000, seed=1)
+    sparse = HandSurface.sample(points_per_link=64, seed=0)
+    pd, ps = (s.world_points(q, kin).numpy()[0] for s in (dense, sparse))
+    for link in ("rh_palm", "rh_ffdistal", "rh_thmiddle", "rh_lfmetacarpal"):
+        li = CONTACT_LINKS.index(link)
+        own = pd[dense.link_of_point == li]
+        on = own[rng.choice(len(own), 20)]
+        off = on + rng.normal(scale=0.006, size=on.shape)
+        qs = np.repeat(q, 20, axis=0)
+        assert link_point_distance(qs, link, on, kin).max() < 3e-4  # capsule meshes: facets
+        exact = link_point_distance(qs, link, off, kin)
+        sampled = np.array([np.linalg.norm(own - p, axis=1).min() for p in off])
+        assert np.abs(exact - sampled).max() < 1.5e-3, (link, exact, sampled)
+        if link == "rh_palm":
+            coarse = [np.linalg.norm(ps[sparse.link_of_point == li] - p, axis=1).min() for p in on]
+            assert np.median(coarse) > 0.004, "64 samples of the palm are ~2 cm apart"
+    with pytest.raises(ValueError, match="link"):
+        link_point_distance(q, "rh_ffknuckle", np.zeros((1, 3)))
+    with pytest.raises(ValueError, match="points"):
+        link_point_distance(q, "rh_palm", np.zeros((2, 3)))

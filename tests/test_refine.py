@@ -11,9 +11,8 @@ from dexter_lm.generation import GraspRefiner, RefineConfig, refine_prediction
 from dexter_lm.generation.predict import GraspPrediction
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.hand.contact import HandObjectProximity
-from dexter_lm.hand.kinematics import HandKinematics
 from dexter_lm.hand.names import CONTACT_LINKS
-from dexter_lm.hand.surface import HandSurface
+from dexter_lm.hand.surface import link_point_distance
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -63,10 +62,8 @@ def perturbed_wrap() -> np.ndarray:
 
 
 def link_distances(qpos: np.ndarray, contacts) -> np.ndarray:
-    surface = HandSurface.sample(points_per_link=64, seed=0)
-    pts = surface.world_points(np.atleast_2d(qpos), HandKinematics()).numpy()[0]
     return np.array([
-        np.linalg.norm(pts[surface.link_of_point == CONTACT_LINKS.index(link)] - p, axis=1).min()
+        link_point_distance(np.atleast_2d(qpos), link, np.asarray(p)[None])[0]
         for link, p in contacts
     ])  # fmt: skip
 
@@ -113,6 +110,40 @@ def test_settle_backs_a_deep_grasp_out_and_it_still_holds(refiner, pieces, proxi
     assert SuccessTest(scene).check(settled[0]).success
 
 
+def turned_about(q: np.ndarray, point: np.ndarray, rotvec) -> np.ndarray:
+    """``q`` turned rigidly about ``point`` (object frame)."""
+    rot = Rotation.from_rotvec(rotvec)
+    out = q.copy()
+    out[:3] = point + rot.apply(q[:3] - point)
+    x, y, z, w = (rot * Rotation.from_quat(np.r_[q[4:7], q[3]])).as_quat()
+    out[3:7] = [w, x, y, z]
+    return out
+
+
+@pytest.mark.parametrize(
+    ("link", "rotvec"), [("rh_palm", [0.25, 0, 0]), ("rh_ffdistal", [0, 0.25, 0])]
+)
+def test_settle_keeps_steered_links_on_their_points(refiner, proximity, link, rotvec):
+    """The wrap turned 14° about one of its contacts digs 8–11 mm into the cylinder; settled
+    with that contact steered, the penetration goes and the link stays on its point."""
+    li = CONTACT_LINKS.index(link)
+    point = proximity.query(WRAP_QPOS[None]).object_point[0, li]
+    start = turned_about(WRAP_QPOS, point, rotvec)
+    assert -proximity.query(start[None]).distance.min() > 0.008, "test setup: must dig in"
+    steer = [(link, point)]
+    new = refiner.settle(start[None], proximity, steer=[steer])
+    assert -proximity.query(new).distance.min() < 0.0025
+    assert link_distances(new[0], steer)[0] < 0.006
+    # backing the palm out instead leaves the wrap in the cylinder or moves the link off
+    old = refiner.settle(start[None], proximity)
+    assert -proximity.query(old).distance.min() > 0.004 or link_distances(old[0], steer)[0] > 0.01
+
+
+def test_settle_names_a_steer_list_of_the_wrong_length(refiner, proximity):
+    with pytest.raises(ValueError, match="steer"):
+        refiner.settle(WRAP_QPOS[None], proximity, steer=[[], []])
+
+
 def test_refine_prediction_keeps_the_models_grasps(refiner, cloud, pieces, wrap_contacts):
     start = np.stack([perturbed_wrap(), WRAP_QPOS])
     steer = [c for c in wrap_contacts if c[0] in STEERED]
@@ -140,3 +171,26 @@ def test_bad_input_is_named(refiner, cloud):
         refiner.refine(WRAP_QPOS[None], cloud, contacts=[[], []])
     with pytest.raises(ValueError, match="steps"):
         GraspRefiner(RefineConfig(steps=0))
+
+
+def test_ranking_keeps_the_wrap_over_an_open_hand_and_a_deep_one(proximity):
+    from eval_fixtures import away_qpos
+
+    from dexter_lm.generation.rank import grasp_scores, keep_best
+
+    group = np.stack([away_qpos(0.03), inside_qpos(0.02), WRAP_QPOS, away_qpos(0.01)])
+    assert -proximity.query(group[1:2]).distance.min() > 0.01, "test setup: past the cap"
+    scores = grasp_scores(group, proximity)
+    assert scores.argmax() == 2 and scores[2] > 0, scores
+    assert scores[1] < 0, "a grasp 2 cm inside ranks below every clear one"
+    pred = GraspPrediction(
+        grasps=Grasp(np.concatenate([group, group[::-1]])), actions=np.arange(8)[:, None],
+        contacts=[[("rh_palm", None)]] * 8, token_ids=[[i] for i in range(8)],
+        centre=np.zeros(3), stats={},
+    )  # fmt: skip
+    best = keep_best(pred, proximity, 4)
+    assert np.allclose(best.grasps.qpos, np.stack([WRAP_QPOS, WRAP_QPOS]))
+    assert best.token_ids == [[2], [5]] and best.actions.ravel().tolist() == [2, 5]
+    assert best.stats["rank"]["kept"] == [2, 5]
+    with pytest.raises(ValueError, match="candidates"):
+        keep_best(pred, proximity, 3)

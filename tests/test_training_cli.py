@@ -70,6 +70,14 @@ def test_train_resume_generate(tmp_path, capsys):
     raw = read_grasp_table(tmp_path / "raw.parquet")
     assert raw.extra["refined"] is None
     assert not np.allclose(raw.grasps.qpos, t.grasps.qpos)
+    # ranking: 3 candidates per grasp, the best of each kept; it needs the mesh and refinement
+    ranked = [*mesh_gen[:-1], str(tmp_path / "ranked.parquet"), "--candidates", "3"]
+    assert main(ranked) == 0
+    r = read_grasp_table(tmp_path / "ranked.parquet")
+    assert len(r) == 2 and r.extra["candidates"] == 3
+    assert main([*ranked, "--no-refine"]) == 2
+    assert "--candidates" in capsys.readouterr().err
+    assert main([*gen, "--candidates", "2"]) == 2  # a point cloud has no mesh to score on
 
     # an L of two boxes: two convex components, two pieces (hulls, no CoACD needed), and an
     # OBJ of groups is used as it is

@@ -27,7 +27,10 @@ Refinement (on by default; --no-refine keeps the model's own grasps): each sampl
 fitted to the contacts it wrote (and the steering contacts, weighed higher) on the object cloud,
 then, for a mesh, settled on its exact geometry in MuJoCo (palm backed out of penetration,
 fingers closed until they touch). About 0.5 s per grasp on one CPU core. A point-cloud --object
-gets the cloud fit only.
+gets the cloud fit only. --candidates C samples C refined grasps for each one written and keeps
+the best by the force-closure (Q1) of its settled contacts (no simulation; a mesh and
+refinement needed): on seen_val, 4 candidates took the force-protocol success of refined grasps
+from 32 % to 64 %, for 4x the sampling and refinement time.
 
 Collision geometry: MuJoCo collides every mesh as its convex hull, so a plain mesh (no convex
 pieces in it) is first split into convex pieces (its convex parts as their hulls, the rest by
@@ -70,6 +73,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="fit each grasp to its contacts and settle it on the mesh (default: on)",
+    )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=1,
+        help="refined samples per output grasp, the best kept by Q1 (needs a mesh; default: 1)",
     )
     parser.add_argument(
         "--decompose",
@@ -173,9 +182,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--threads: must be >= 0, got {args.threads}")
     if args.num_samples < 1:
         raise ValueError(f"--num-samples: must be >= 1, got {args.num_samples}")
+    if args.candidates < 1:
+        raise ValueError(f"--candidates: must be >= 1, got {args.candidates}")
+    is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
+    if args.candidates > 1 and not (args.refine and is_mesh):
+        raise ValueError("--candidates: ranking needs refinement and a mesh --object (it scores "
+                         "the settled contacts on the mesh)")  # fmt: skip
     model_dir = resolve_model_dir(args.model)
     points = load_object_points(args.object, args.scale, args.cloud_points, args.seed)
-    is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
     collide = collision_mesh(args.object, args.out, args.decompose) if is_mesh else None
     processor = DexterProcessor.from_pretrained(model_dir)
     model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
@@ -186,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
         points,
         args.instruction,
         contacts=args.contact,
-        num_samples=args.num_samples,
+        num_samples=args.num_samples * args.candidates,
         temperature=args.temperature,
         top_p=args.top_p,
         batch_size=args.batch_size,
@@ -209,6 +223,25 @@ def run(args: argparse.Namespace) -> int:
         pred = refine_prediction(
             pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed
         )
+        if args.candidates > 1:
+            from dataclasses import replace
+
+            from dexter_lm.generation.rank import keep_best
+            from dexter_lm.grasp.grasp import Grasp
+            from dexter_lm.hand.contact import HandObjectProximity
+
+            whole = n - n % args.candidates  # unparsed samples (--unconstrained) leave a rest
+            if whole == 0:
+                raise ValueError(f"--candidates: only {n} samples parsed, fewer than a group")
+            if whole < n:
+                keep = slice(0, whole)
+                pred = replace(
+                    pred, grasps=Grasp(pred.grasps.qpos[keep]), actions=pred.actions[keep],
+                    contacts=pred.contacts[keep], token_ids=pred.token_ids[keep],
+                    raw_grasps=Grasp(pred.raw_grasps.qpos[keep]),
+                )  # fmt: skip
+            pred = keep_best(pred, HandObjectProximity(pieces), args.candidates)
+            n = len(pred.grasps)
         refine_seconds = time.perf_counter() - t1
     table = GraspTable(
         grasps=pred.grasps,
@@ -222,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
             "model": str(model_dir),
             "steering": list(args.contact),
             "refined": pred.stats.get("refine"),
+            "candidates": args.candidates,
         },
     )
     write_grasp_table(args.out, table)

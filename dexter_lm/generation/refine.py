@@ -18,9 +18,17 @@ runs on any input ``dexter generate`` takes. For a w/o-ER model, which writes no
 links within ``touch_radius`` of the surface in the predicted pose stand in for them.
 
 Where the object's convex pieces are known, :meth:`GraspRefiner.settle` then works on the
-exact geometry in MuJoCo: it backs the palm out of any penetration deeper than
-``settle_penetration`` and closes every finger kinematically until it touches (the data
-engine's closing, towards the closed pose of the grasp-type template nearest the fitted joints).
+exact geometry in MuJoCo: it resolves any penetration deeper than ``settle_penetration`` and
+closes every finger kinematically until it touches (the data engine's closing, towards the
+closed pose of the grasp-type template nearest the fitted joints). Penetration is resolved by
+backing the palm out; with steering contacts, by opening the penetrating fingers that carry no
+steered link and by a rigid motion that holds the steered links on their points (a linearised
+least-squares step, then a compass search on the exact cost), so that settling does not undo
+the steering.
+
+The cloud's penetration term also probes points half-way from each link's surface samples to
+its centroid: surface samples alone do not see a thin part (a handle) passing right through
+the palm.
 
 Steering contacts (given by the user) weigh ``w_contact``; contacts the model wrote itself weigh
 ``w_model_contact``: they agree with the object less well than a user's.
@@ -62,11 +70,17 @@ class RefineConfig:
     # m: the cloud's signed distance is coarse (nearest point and its normal), so this much
     # estimated depth is left alone; the exact geometry is settle()'s job
     penetration_tolerance: float = 0.001
+    # exact-cost evaluations of settle's compass search around steered links (0: none)
+    settle_search_evals: int = 480
+    inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
 
     def __post_init__(self) -> None:
-        for name in ("steps", "points_per_link", "cloud_points"):
+        for name in ("steps", "points_per_link", "cloud_points"):  # settle_search_evals may be 0
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"RefineConfig.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.inner_fraction > 1:
+            got = self.inner_fraction
+            raise ValueError(f"RefineConfig.inner_fraction: must be <= 1, got {got}")
         for name, value in vars(self).items():
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"RefineConfig.{name}: must be finite and >= 0, got {value}")
@@ -106,7 +120,7 @@ class GraspRefiner:
         self.config = config
         self.kin = HandKinematics(dtype=torch.float64)
         self.surface = HandSurface.sample(points_per_link=config.points_per_link, seed=0)
-        hand = ShadowHand()
+        hand = self.hand = ShadowHand()
         self.lower = torch.as_tensor(hand.joint_lower, dtype=torch.float64)
         self.upper = torch.as_tensor(hand.joint_upper, dtype=torch.float64)
         owner = self.surface.link_of_point
@@ -268,20 +282,29 @@ class GraspRefiner:
             local = self.surface.world_points(qp, self.kin)  # (B, P, 3) palm frame
             R = _axis_angle_matrix(rot) @ R0
             pts = local @ R.transpose(1, 2) + t[:, None, :]
+            if cfg.inner_fraction > 0:
+                # surface samples alone miss a thin part that passes right through a link
+                # (a handle through the palm): points part-way to each link's centroid see it
+                centroid = (onehot.T.to(pts.dtype) @ pts) / onehot.sum(0)[:, None]
+                c = centroid[:, owner]
+                probe = torch.cat([pts, c + (1 - cfg.inner_fraction) * (pts - c)], dim=1)
+            else:
+                probe = pts
             # the nearest cloud point is found without a graph (the min's gradient only
             # reaches the argmin, so this is the same energy, at a fraction of the backward)
-            _, nn = tree.query(pts.detach().reshape(-1, 3).numpy())
+            _, nn = tree.query(probe.detach().reshape(-1, 3).numpy())
             nn = torch.as_tensor(nn).reshape(B, -1)  # (B, P)
-            diff = pts - X[nn]
+            diff = probe - X[nn]
             dist = diff.norm(dim=-1)
             sd = (diff * N[nn]).sum(-1)
             # a point far from the cloud is outside whatever its normal says
             sd = torch.where(dist > 0.03, dist, sd)
-            return pts, sd
+            npts = pts.shape[1]
+            return pts, sd[:, :npts], sd[:, npts:]
 
         if contacts is None:
             with torch.no_grad():
-                _, sd = points_and_sd()
+                _, sd, _ = points_and_sd()
                 per_link = torch.where(onehot[None], sd[..., None].abs(), torch.inf).amin(1)
                 want = per_link < cfg.touch_radius
 
@@ -291,7 +314,7 @@ class GraspRefiner:
             # the side its contacts are on; by the end it is pushed fully out
             ramp = min(1.0, (step + 1) / (0.6 * cfg.steps))
             opt.zero_grad()
-            pts, sd = points_and_sd()
+            pts, sd, sd_in = points_and_sd()
             # touch: each wanted link's closest point onto the surface
             link_sd = torch.where(onehot[None], sd[..., None].abs(), big).amin(1)  # (B, L)
             e_touch = (link_sd * want).sum(1)
@@ -300,6 +323,7 @@ class GraspRefiner:
             link_pt = torch.where(onehot[None], dpt, big).amin(1)
             e_contact = (torch.where(has_point, link_pt, 0.0) * weight).sum(1)
             e_pen = torch.relu(-sd - cfg.penetration_tolerance).sum(1)
+            e_pen = e_pen + torch.relu(-sd_in - cfg.penetration_tolerance).sum(1)
             bb, ii, jj = self._close_pairs(pts.detach().numpy(), cfg.self_margin)
             gap = (pts[bb, ii] - pts[bb, jj]).norm(dim=-1)
             e_self = torch.zeros(B, dtype=pts.dtype).index_add(
@@ -319,7 +343,8 @@ class GraspRefiner:
             with torch.no_grad():
                 q.clamp_(self.lower, self.upper)
         with torch.no_grad():
-            pts, sd = points_and_sd()
+            pts, sd, sd_in = points_and_sd()
+            sd = torch.cat([sd, sd_in], dim=1)
             R = _axis_angle_matrix(rot) @ R0
             quat = torch.as_tensor(matrix_to_quat(R.numpy()))
             out = torch.cat([t, quat, q], dim=1).numpy()
@@ -331,9 +356,22 @@ class GraspRefiner:
             }
         return out, stats
 
-    def settle(self, qpos: np.ndarray, proximity) -> np.ndarray:
-        """(B, 29) → (B, 29) on the exact object (a :class:`HandObjectProximity`): palm backed
-        out of penetration, then every finger closed until it touches."""
+    def settle(
+        self,
+        qpos: np.ndarray,
+        proximity,
+        steer: Sequence[Sequence[tuple[str, np.ndarray]]] | None = None,
+    ) -> np.ndarray:
+        """(B, 29) → (B, 29) on the exact object (a :class:`HandObjectProximity`): penetration
+        resolved, then every finger closed until it touches.
+
+        Without ``steer`` (or for a grasp whose list is empty) the palm is backed out along the
+        penetrating links' normals. ``steer[b]`` (grasp b's user contacts, link and object-frame
+        point) keeps those links where they were asked to be: penetrating fingers that carry no
+        steered link are opened to their pre-shape, and the rest of the penetration is resolved
+        by a rigid motion that holds the steered links on their points (backing the palm out
+        straight moved them 5–37 mm off).
+        """
         from dataclasses import replace
 
         from data_prep.synth.closing import close_fingers
@@ -342,23 +380,171 @@ class GraspRefiner:
         templates = list(TEMPLATES.values())
         closed = np.stack([t.close for t in templates])
         out = np.array(qpos, dtype=np.float64, copy=True)
-        limit = self.config.settle_penetration
+        if steer is not None and len(steer) != len(out):
+            raise ValueError(f"steer: {len(steer)} lists for {len(out)} grasps")
         for b, q in enumerate(out):
-            for _ in range(8):
-                res = proximity.query(q[None])
-                depth = -res.distance[0]
-                deep = depth > limit
-                if not deep.any():
-                    break
-                # out along the object normals at the penetrating links, as deep as the deepest
-                away = -(res.normal[0][deep] * depth[deep, None]).sum(0)
-                away /= max(np.linalg.norm(away), 1e-9)
-                q = q.copy()
-                q[:3] += away * (depth.max() - limit / 2)
             nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
+            targets = [
+                (CONTACT_LINKS.index(link), np.asarray(p, np.float64))
+                for link, p in (steer[b] if steer is not None else ())
+                if link in CONTACT_LINKS and p is not None
+            ]
+            if targets:
+                q = self._settle_steered(q, proximity, targets, nearest)
+            q = self._back_out(q, proximity)
             every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
             out[b] = close_fingers(q, every, proximity)
         return out
+
+    def _back_out(self, q: np.ndarray, proximity, rounds: int = 8) -> np.ndarray:
+        """The palm moved out along the penetrating links' object normals until no link is
+        deeper than ``settle_penetration``."""
+        limit = self.config.settle_penetration
+        for _ in range(rounds):
+            res = proximity.query(q[None])
+            depth = -res.distance[0]
+            deep = depth > limit
+            if not deep.any():
+                break
+            # out along the object normals at the penetrating links, as deep as the deepest
+            away = -(res.normal[0][deep] * depth[deep, None]).sum(0)
+            away /= max(np.linalg.norm(away), 1e-9)
+            q = q.copy()
+            q[:3] += away * (depth.max() - limit / 2)
+        return q
+
+    def _settle_steered(self, q, proximity, targets, template, rounds: int = 16) -> np.ndarray:
+        """Penetration resolved around the steered links (see :meth:`settle`)."""
+        from data_prep.synth.closing import FINGER_JOINTS, FINGER_LINKS
+        from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
+        from dexter_lm.hand.surface import link_point_distance
+
+        limit = self.config.settle_penetration
+        points = np.stack([p for _, p in targets])
+        keep_fingers = {finger_of_link(CONTACT_LINKS[li]) for li, _ in targets}
+        centre = points.mean(0)
+        owner = self.link_of_point.numpy()
+
+        def steered_points(qs):
+            with torch.no_grad():
+                pts = self.surface.world_points(np.atleast_2d(qs), self.kin).numpy()
+            near = []
+            for li, p in targets:
+                own = pts[:, owner == li]  # (n, k, 3)
+                i = np.argmin(np.linalg.norm(own - p, axis=2), axis=1)
+                near.append(own[np.arange(len(own)), i])
+            return np.stack(near, axis=1)  # (n, S, 3)
+
+        def cost(qs):
+            """Penetration beyond the limit (weighted) plus steered links' distance, per pose."""
+            depth = -proximity.query(qs).distance
+            pen = np.clip(depth - limit, 0.0, None).sum(1)
+            off = sum(
+                link_point_distance(qs, CONTACT_LINKS[li], np.repeat(p[None], len(qs), 0),
+                                    self.kin, self.hand)
+                for li, p in targets
+            )  # fmt: skip
+            return 3.0 * pen + off
+
+        def disp_rows(x):
+            r = x - centre
+            skew = np.array([[0, r[2], -r[1]], [-r[2], 0, r[0]], [r[1], -r[0], 0]])
+            return np.hstack([np.eye(3), skew])  # (3, 6): d = v + w × r = v − r × w
+
+        q = q.copy()
+        for _ in range(rounds):
+            res = proximity.query(q[None])
+            depth = -res.distance[0]
+            deep = depth > limit
+            if not deep.any():
+                break
+            # fingers that carry no steered link are opened just enough to come out (the least
+            # deep of four steps towards the pre-shape); close_fingers brings them back onto
+            # the surface afterwards
+            opened = False
+            for f, links in FINGER_LINKS.items():
+                sl = FINGER_JOINTS[f]
+                if f in keep_fingers or not deep[links].any():
+                    continue
+                pre = template.open[sl.start - 7 : sl.stop - 7]
+                trial = np.repeat(q[None], 4, axis=0)
+                for i, frac in enumerate((0.25, 0.5, 0.75, 1.0)):
+                    trial[i, sl] = q[sl] + frac * (pre - q[sl])
+                d = (-proximity.query(trial).distance[:, links]).max(1)
+                best = int(np.argmax(d <= limit)) if (d <= limit).any() else int(np.argmin(d))
+                if d[best] < depth[links].max() - 1e-4:
+                    q[sl] = trial[best, sl]
+                    opened = True
+            if opened:
+                continue
+            # a small rigid motion x → centre + Rot(w)(x − centre) + v, linearised as
+            # displacement(x) ≈ v + w × (x − centre): out of the penetration, steered links on
+            # their points
+            rows, rhs, wts = [], [], []
+            for j in np.flatnonzero(deep):
+                n = res.normal[0][j]  # hand → object: the hand moves along −n
+                rows.append(-n @ disp_rows(res.object_point[0][j]))
+                rhs.append(depth[j] - limit / 2)
+                wts.append(3.0)
+            for (_, p), x in zip(targets, steered_points(q)[0]):
+                J = disp_rows(x)
+                for a in range(3):
+                    rows.append(J[a])
+                    rhs.append(p[a] - x[a])
+                    wts.append(1.0)
+            A = np.asarray(rows) * np.asarray(wts)[:, None]
+            y = np.asarray(rhs) * np.asarray(wts)
+            damp = np.diag([1e-3] * 3 + [5e-5] * 3)  # radians weigh as ~5 cm of lever
+            step = np.linalg.solve(A.T @ A + damp, A.T @ y)
+            step[:3] *= min(1.0, 0.02 / max(np.linalg.norm(step[:3]), 1e-12))
+            step[3:] *= min(1.0, 0.3 / max(np.linalg.norm(step[3:]), 1e-12))
+            # backtracking: one deepest point per link makes the linear model rough
+            trials = []
+            for alpha in (1.0, 0.5, 0.25, 0.125):
+                turn = axis_angle_to_quat(alpha * step[3:])
+                t = q.copy()
+                t[:3] = centre + quat_to_matrix(turn) @ (q[:3] - centre) + alpha * step[:3]
+                t[3:7] = quat_multiply(turn, q[3:7])
+                trials.append(t)
+            costs = cost(np.stack(trials))
+            best = int(np.argmin(costs))
+            if costs[best] >= cost(q[None])[0]:
+                break
+            q = trials[best]
+        return self._pattern_search(q, cost, centre, self.config.settle_search_evals)
+
+    @staticmethod
+    def _pattern_search(q, cost, centre, evals: int) -> np.ndarray:
+        """Compass search over the palm's six rigid degrees of freedom (turns about
+        ``centre``) on the exact ``cost``: where one deepest point per link misleads the linear
+        step (a palm deep in a piece), the true cost still goes down."""
+        from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
+
+        here = cost(q[None])[0]
+        size = np.array([0.008] * 3 + [0.12] * 3)  # m, rad
+        used = 0
+        while used < evals and size[0] > 5e-4:
+            trials = []
+            for a in range(6):
+                for sign in (1.0, -1.0):
+                    t = q.copy()
+                    if a < 3:
+                        t[a] += sign * size[a]
+                    else:
+                        w = np.zeros(3)
+                        w[a - 3] = sign * size[a]
+                        turn = axis_angle_to_quat(w)
+                        t[:3] = centre + quat_to_matrix(turn) @ (q[:3] - centre)
+                        t[3:7] = quat_multiply(turn, q[3:7])
+                    trials.append(t)
+            costs = cost(np.stack(trials))
+            used += len(trials)
+            best = int(np.argmin(costs))
+            if costs[best] < here - 1e-6:
+                q, here = trials[best], costs[best]
+            else:
+                size = size / 2
+        return q
 
 
 def refine_prediction(
@@ -395,7 +581,8 @@ def refine_prediction(
         seed=seed,
     )
     if pieces:
-        q = refiner.settle(q, HandObjectProximity(pieces))
+        steer = [list(cs[:steered]) for cs in pred.contacts] if steered else None
+        q = refiner.settle(q, HandObjectProximity(pieces), steer=steer)
     stats = dict(pred.stats)
     stats["refine"] = {
         "settled": bool(pieces),

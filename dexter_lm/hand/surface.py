@@ -82,3 +82,49 @@ class HandSurface:
             T = poses[link]  # (B, 4, 4)
             out.append(local @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3])
         return torch.cat(out, dim=1)
+
+
+def link_point_distance(
+    qpos: np.ndarray,
+    link: str,
+    points: np.ndarray,
+    kinematics: HandKinematics | None = None,
+    hand: ShadowHand | None = None,
+) -> np.ndarray:
+    """(N, 29) poses, one link, (N, 3) object-frame points → (N,) distance (m) from each point
+    to the link's collision surface (exact, on its capsules and boxes; a point inside the
+    link counts its depth). Surface samples overstate this on a large link: 64 samples of
+    the palm lie ~2 cm apart."""
+    from dexter_lm.grasp.rotation import quat_to_matrix
+    from dexter_lm.hand.names import check_link
+
+    check_link(link)
+    if link not in CONTACT_LINKS:
+        raise ValueError(f"link: {link!r} has no collision surface (one of {CONTACT_LINKS})")
+    hand = hand or ShadowHand()
+    kinematics = kinematics or HandKinematics(dtype=torch.float64)
+    qpos = np.atleast_2d(np.asarray(qpos, np.float64))
+    points = np.atleast_2d(np.asarray(points, np.float64))
+    if len(points) != len(qpos) or points.shape[1] != 3:
+        raise ValueError(f"points: expected ({len(qpos)}, 3), got {points.shape}")
+    with torch.no_grad():
+        T = kinematics.forward(torch.as_tensor(qpos, dtype=kinematics.dtype), links=[link])
+    T = T[link].double().numpy()  # (N, 4, 4) link → object frame
+    local = np.einsum("nji,nj->ni", T[:, :3, :3], points - T[:, :3, 3])
+    best = np.full(len(qpos), np.inf)
+    m = hand.model
+    for g in hand.collision_geoms[link]:
+        p = (local - m.geom_pos[g]) @ quat_to_matrix(m.geom_quat[g])  # geom frame
+        size = m.geom_size[g]
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            q = np.abs(p) - size[:3]
+            sdf = np.linalg.norm(np.clip(q, 0, None), axis=1) + np.minimum(q.max(1), 0)
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis = np.clip(p[:, 2], -size[1], size[1])
+            sdf = np.linalg.norm(p - np.c_[0 * axis, 0 * axis, axis], axis=1) - size[0]
+        elif m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE:
+            sdf = np.linalg.norm(p, axis=1) - size[0]
+        else:
+            raise RuntimeError(f"unsupported collision geom type {m.geom_type[g]} for geom {g}")
+        best = np.minimum(best, np.abs(sdf))
+    return best
