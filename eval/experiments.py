@@ -171,8 +171,8 @@ def generate_for_rows(
                 pred = keep_best(pred, pieces_cache[("prox",) + key], len(pred.grasps))
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
-        parse["sequences"] += pred.stats.get("sequences", 1)
-        parse["parsed"] += pred.stats.get("parsed", 1)
+        parse["sequences"] += pred.stats["sampled"]
+        parse["parsed"] += pred.stats["parsed"]
     return np.asarray(qpos), contacts, parse
 
 
@@ -182,10 +182,13 @@ def _cloud_chamfer(a: np.ndarray, b: np.ndarray) -> float:
     return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
-def retrieval(rows, train, objects, seed: int = 0) -> np.ndarray:
+def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1) -> np.ndarray:
     """Per row: a training grasp of the training object whose cloud is closest (same grasp
-    type when that object has one)."""
+    type when that object has one). With ``candidates`` > 1, that many of its grasps are
+    drawn and the best on the row's object by :func:`~dexter_lm.generation.rank.grasp_scores`
+    is kept (the baseline ranked as the model's samples are)."""
     rng = np.random.default_rng(seed)
+    proximities: dict = {}
     by_obj: dict[str, list[int]] = {}
     for i, oid in enumerate(train["object_id"]):
         by_obj.setdefault(oid, []).append(i)
@@ -198,7 +201,20 @@ def retrieval(rows, train, objects, seed: int = 0) -> np.ndarray:
         ]
         nearest = min(sub, key=lambda o: _cloud_chamfer(q, sub[o]))
         cands = [i for i in by_obj[nearest] if type_col[i] == r["grasp_type"]] or by_obj[nearest]
-        out.append(np.asarray(grasp_col[int(rng.choice(cands))]))
+        if candidates == 1:
+            out.append(np.asarray(grasp_col[int(rng.choice(cands))]))
+            continue
+        from dexter_lm.generation.rank import grasp_scores
+        from dexter_lm.geometry.convex_obj import load_convex_pieces
+        from dexter_lm.hand.contact import HandObjectProximity
+
+        obj = objects[r["object_id"]]
+        key = (obj.mesh_path, obj.scale)
+        if key not in proximities:
+            proximities[key] = HandObjectProximity(load_convex_pieces(obj.mesh_path, obj.scale))
+        pick = rng.choice(cands, size=min(candidates, len(cands)), replace=False)
+        qs = np.stack([np.asarray(grasp_col[int(i)]) for i in pick])
+        out.append(qs[int(np.argmax(grasp_scores(qs, proximities[key])))])
     return np.asarray(out)
 
 
@@ -321,6 +337,9 @@ def run_results(
                     )  # fmt: skip
                     methods["w/o ER + refine + rank"] = (q, parse)
         methods["retrieval"] = (retrieval(rows, splits["train"], objects, seed), None)
+        if candidates > 1:
+            ranked = retrieval(rows, splits["train"], objects, seed, candidates=candidates)
+            methods["retrieval + rank"] = (ranked, None)
         methods["dataset"] = (ref.grasps.qpos, None)
         for name, (qpos, parse) in methods.items():
             table = _table(rows, qpos, objects, name)

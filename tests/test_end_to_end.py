@@ -57,8 +57,10 @@ def test_recipe_train_demo(tmp_path, capsys):
     for split in results["methods"].values():
         assert set(split) == {"model", "w/o ER", "retrieval", "dataset", "model + refine",
                               "w/o ER + refine", "model + refine + rank",
-                              "w/o ER + refine + rank"}  # fmt: skip
+                              "w/o ER + refine + rank", "retrieval + rank"}  # fmt: skip
         assert split["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)  # its own reference
+        # a parse rate counts every sampled sequence, the unranked candidates included
+        assert split["model + refine + rank"]["parse_rate"] == 1.0
     assert "steer_0" in results["steering"] and "partial_noisy" in results["robustness"]
     assert "steer_1+refine" in results["steering"] and "full+refine" in results["robustness"]
     assert "**Steering**" in (res / "results.md").read_text()

@@ -159,8 +159,8 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if pi == 2:
                 link, point = contacts[0]
-            parse["sequences"] += pred.stats.get("sequences", len(pred.grasps))
-            parse["parsed"] += pred.stats.get("parsed", len(pred.grasps))
+            parse["sequences"] += pred.stats["sampled"]
+            parse["parsed"] += pred.stats["parsed"]
             tag = "free" if contacts is None else ("steer_point" if pi == 2 else "steer_links")
             by_method = {"model": pred.grasps.qpos}
             if refiner is not None:

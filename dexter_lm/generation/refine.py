@@ -367,10 +367,11 @@ class GraspRefiner:
 
         Without ``steer`` (or for a grasp whose list is empty) the palm is backed out along the
         penetrating links' normals. ``steer[b]`` (grasp b's user contacts, link and object-frame
-        point) keeps those links where they were asked to be: penetrating fingers that carry no
-        steered link are opened to their pre-shape, and the rest of the penetration is resolved
-        by a rigid motion that holds the steered links on their points (backing the palm out
-        straight moved them 5–37 mm off).
+        point; link-only contacts are skipped) keeps those links where they were asked to be:
+        penetrating fingers that carry no steered link are opened towards their pre-shape just
+        enough to come out, and the rest of the penetration is resolved by a rigid motion that
+        holds the steered links on their points (backing the palm out straight moved them
+        5–37 mm off). What is still deep after that is backed out as without ``steer``.
         """
         from dataclasses import replace
 
