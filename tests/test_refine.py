@@ -12,7 +12,7 @@ from dexter_lm.generation.predict import GraspPrediction
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
-from dexter_lm.hand.surface import link_point_distance
+from dexter_lm.hand.surface import HandSurface, link_point_distance
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -194,3 +194,66 @@ def test_ranking_keeps_the_wrap_over_an_open_hand_and_a_deep_one(proximity):
     assert best.stats["rank"]["kept"] == [2, 5]
     with pytest.raises(ValueError, match="candidates"):
         keep_best(pred, proximity, 3)
+
+
+def test_a_pointed_palm_starts_flush_with_the_surface():
+    """One steered palm point on a box's top face, the hand tilted 30° off it: the fit starts
+    with the palm face turned flush (a shift alone kept the tilt, and the palm's edge deep)."""
+    import trimesh
+
+    from data_prep.synth.placement import PALM_NORMAL
+    from dexter_lm.grasp.rotation import quat_to_matrix
+
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.1))
+    pts, faces = trimesh.sample.sample_surface(box, 6000, seed=0)
+    normals = box.face_normals[faces]
+    point = np.array([0.01, -0.02, 0.05])  # on the top face, normal +z
+    # palm normal (palm frame) turned to −z, then tilted 30° about x
+    down = Rotation.align_vectors([[0, 0, -1.0]], [PALM_NORMAL])[0]
+    rot = Rotation.from_rotvec([np.deg2rad(30), 0, 0]) * down
+    q = np.zeros(29)
+    q[:3] = point + [0, 0, 0.05]
+    x, y, z, w = rot.as_quat()
+    q[3:7] = [w, x, y, z]
+    steer = [("rh_palm", point)]
+    tilt = {}
+    for align in (True, False):
+        ref = GraspRefiner(RefineConfig(steps=1, align_palm=align))
+        out, _ = ref.refine(q[None], pts, normals, contacts=[steer], steered=1)
+        n = quat_to_matrix(out[0, 3:7]) @ PALM_NORMAL
+        tilt[align] = np.degrees(np.arccos(np.clip(-n[2], -1, 1)))
+    assert tilt[True] < 3 and tilt[False] > 25, tilt
+
+
+def test_two_pointed_links_start_turned_along_their_points():
+    """Two steered links whose points are the links' own places turned 40° about z: the fit
+    starts with the line between the links along the line between the points."""
+    import torch
+
+    from dexter_lm.hand.kinematics import HandKinematics
+
+    links = ("rh_ffdistal", "rh_thdistal")
+    q = WRAP_QPOS.copy()
+    surface = HandSurface.sample(points_per_link=32, seed=0)
+
+    def centroids(qpos):
+        pts = surface.world_points(np.atleast_2d(qpos), HandKinematics(dtype=torch.float64))
+        pts = pts.numpy()[0]
+        return np.stack([pts[surface.link_of_point == CONTACT_LINKS.index(k)].mean(0)
+                         for k in links])  # fmt: skip
+
+    c = centroids(q)
+    turn = Rotation.from_rotvec([0, 0, np.deg2rad(40)])
+    points = turn.apply(c - c.mean(0)) + c.mean(0)
+    # the points themselves (contacts snap onto the cloud) and a far cloud: only contacts pull
+    cloud = np.r_[points, np.random.default_rng(0).normal(size=(198, 3)) + [0, 0, 2.0]]
+    angle = {}
+    for align in (True, False):
+        ref = GraspRefiner(RefineConfig(steps=1, align_pair=align, w_touch=0, w_penetration=0))
+        out, _ = ref.refine(q[None], cloud, np.tile([0, 0, 1.0], (200, 1)),
+                            contacts=[list(zip(links, points))], steered=2)  # fmt: skip
+        got = centroids(out[0])
+        u, v = got[1] - got[0], points[1] - points[0]
+        u, v = u[:2] / np.linalg.norm(u[:2]), v[:2] / np.linalg.norm(v[:2])
+        angle[align] = np.degrees(np.arccos(np.clip(u @ v, -1, 1)))
+    assert angle[True] < 3 and angle[False] > 30, angle

@@ -72,6 +72,10 @@ class RefineConfig:
     penetration_tolerance: float = 0.001
     # exact-cost evaluations of settle's compass search around steered links (0: none)
     settle_search_evals: int = 480
+    # steering with 1–2 points: a steered palm starts flush with the surface there, and two
+    # steered links start turned along the line between their points
+    align_palm: bool = True
+    align_pair: bool = True
     inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
 
     def __post_init__(self) -> None:
@@ -146,12 +150,16 @@ class GraspRefiner:
         t = torch.as_tensor(both)
         return t[:, 0], t[:, 1], t[:, 2]
 
-    def _rigid_init(self, base, target, has_point, X, N):
+    def _rigid_init(self, base, target, has_point, X, N, steered=None):
         """Palm position and rotation that carry each pointed link's centroid onto its point
         (pushed out along the surface normal by the link's thickness): Kabsch with three or
-        more points, a shift with one or two, the model's own pose with none."""
+        more points, a shift with one or two, the model's own pose with none. For a row whose
+        points are a user's (``steered``), one or two points first turn the hand: a pointed
+        palm flush with the surface, two links along the line between their points."""
+        from data_prep.synth.placement import PALM_NORMAL, _rotation_taking
         from dexter_lm.hand.kinematics import quat_to_matrix_torch
 
+        palm = CONTACT_LINKS.index("rh_palm")
         with torch.no_grad():
             t = base[:, :3].clone()
             R = quat_to_matrix_torch(base[:, 3:7])
@@ -182,6 +190,36 @@ class GraspRefiner:
                     Rb = Vt.T @ D @ U.T
                     R[b], t[b] = Rb, cd - Rb @ cs
                 else:
+                    flush = None
+                    # only a user's points: the model's own are too rough to turn the hand by
+                    align = steered is not None and bool(steered[b])
+                    if align and self.config.align_palm and palm in links.tolist():
+                        # a pointed palm: its face turned flush with the surface there (a
+                        # shift alone leaves a tilted palm's edge centimetres deep)
+                        i = links.tolist().index(palm)
+                        n = dst_t[i] - target[b, palm]
+                        flush = n / n.norm().clamp_min(1e-12)
+                        cur = R[b] @ torch.as_tensor(PALM_NORMAL, dtype=R.dtype)
+                        turn = torch.as_tensor(_rotation_taking(cur.numpy(), -flush.numpy()))
+                        pivot = src_t[i] @ R[b].T + t[b]
+                        R[b] = turn @ R[b]
+                        t[b] = pivot - R[b] @ src_t[i]
+                    if align and self.config.align_pair and len(links) == 2:
+                        # two pointed links: the hand turned so the line between them points
+                        # where the line between their points does (about the palm normal
+                        # only, when the palm was made flush)
+                        world = src_t @ R[b].T + t[b]
+                        a, c = world[1] - world[0], dst_t[1] - dst_t[0]
+                        if flush is not None:
+                            a = a - (a @ flush) * flush
+                            c = c - (c @ flush) * flush
+                        if a.norm() > 1e-3 and c.norm() > 1e-3:
+                            turn = torch.as_tensor(
+                                _rotation_taking((a / a.norm()).numpy(), (c / c.norm()).numpy())
+                            )
+                            pivot = world[0]
+                            R[b] = turn @ R[b]
+                            t[b] = pivot + turn @ (t[b] - pivot)
                     world = src_t @ R[b].T + t[b]
                     t[b] = t[b] + (dst_t - world).mean(0)
         return t, R
@@ -260,7 +298,7 @@ class GraspRefiner:
         # the rigid fit follows the user's contacts when there are any, else all of them
         steer_mask = has_point & (weight >= cfg.w_contact)
         fit_mask = torch.where(steer_mask.any(1, keepdim=True), steer_mask, has_point)
-        t0, R0 = self._rigid_init(base, target, fit_mask, X, N)
+        t0, R0 = self._rigid_init(base, target, fit_mask, X, N, steered=steer_mask.any(1))
         t = t0.clone().requires_grad_(True)
         rot = torch.zeros(B, 3, dtype=torch.float64, requires_grad=True)
         q = q0.clone().requires_grad_(True)
