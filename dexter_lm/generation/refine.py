@@ -435,14 +435,18 @@ class GraspRefiner:
             out[b] = close_fingers(q, every, proximity)
         return out
 
+    def _penetration(self, q: np.ndarray, proximity):
+        """MuJoCo's per-link result for one pose, its depths and which exceed the limit."""
+        res = proximity.query(q[None])
+        depth = -res.distance[0]
+        return res, depth, depth > self.config.settle_penetration
+
     def _back_out(self, q: np.ndarray, proximity, rounds: int = 8) -> np.ndarray:
         """The palm moved out along the penetrating links' object normals until no link is
         deeper than ``settle_penetration``."""
         limit = self.config.settle_penetration
         for _ in range(rounds):
-            res = proximity.query(q[None])
-            depth = -res.distance[0]
-            deep = depth > limit
+            res, depth, deep = self._penetration(q, proximity)
             if not deep.any():
                 break
             # out along the object normals at the penetrating links, as deep as the deepest
@@ -455,7 +459,6 @@ class GraspRefiner:
     def _settle_steered(self, q, proximity, targets, template, rounds: int = 16) -> np.ndarray:
         """Penetration resolved around the steered links (see :meth:`settle`)."""
         from data_prep.synth.closing import FINGER_JOINTS, FINGER_LINKS
-        from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
         from dexter_lm.hand.surface import link_point_distance
 
         limit = self.config.settle_penetration
@@ -492,9 +495,7 @@ class GraspRefiner:
 
         q = q.copy()
         for _ in range(rounds):
-            res = proximity.query(q[None])
-            depth = -res.distance[0]
-            deep = depth > limit
+            res, depth, deep = self._penetration(q, proximity)
             if not deep.any():
                 break
             # fingers that carry no steered link are opened just enough to come out (the least
@@ -538,13 +539,7 @@ class GraspRefiner:
             step[:3] *= min(1.0, 0.02 / max(np.linalg.norm(step[:3]), 1e-12))
             step[3:] *= min(1.0, 0.3 / max(np.linalg.norm(step[3:]), 1e-12))
             # backtracking: one deepest point per link makes the linear model rough
-            trials = []
-            for alpha in (1.0, 0.5, 0.25, 0.125):
-                turn = axis_angle_to_quat(alpha * step[3:])
-                t = q.copy()
-                t[:3] = centre + quat_to_matrix(turn) @ (q[:3] - centre) + alpha * step[:3]
-                t[3:7] = quat_multiply(turn, q[3:7])
-                trials.append(t)
+            trials = [moved(q, a * step, centre) for a in (1.0, 0.5, 0.25, 0.125)]
             costs = cost(np.stack(trials))
             best = int(np.argmin(costs))
             if costs[best] >= cost(q[None])[0]:
@@ -557,25 +552,12 @@ class GraspRefiner:
         """Compass search over the palm's six rigid degrees of freedom (turns about
         ``centre``) on the exact ``cost``: where one deepest point per link misleads the linear
         step (a palm deep in a piece), the true cost still goes down."""
-        from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
-
         here = cost(q[None])[0]
         size = np.array([0.008] * 3 + [0.12] * 3)  # m, rad
         used = 0
         while used < evals and size[0] > 5e-4:
-            trials = []
-            for a in range(6):
-                for sign in (1.0, -1.0):
-                    t = q.copy()
-                    if a < 3:
-                        t[a] += sign * size[a]
-                    else:
-                        w = np.zeros(3)
-                        w[a - 3] = sign * size[a]
-                        turn = axis_angle_to_quat(w)
-                        t[:3] = centre + quat_to_matrix(turn) @ (q[:3] - centre)
-                        t[3:7] = quat_multiply(turn, q[3:7])
-                    trials.append(t)
+            trials = [moved(q, sign * size * np.eye(6)[a], centre)
+                      for a in range(6) for sign in (1.0, -1.0)]  # fmt: skip
             costs = cost(np.stack(trials))
             used += len(trials)
             best = int(np.argmin(costs))
@@ -584,6 +566,18 @@ class GraspRefiner:
             else:
                 size = size / 2
         return q
+
+
+def moved(q: np.ndarray, step: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """``q`` with its palm moved rigidly by ``step`` = (v, w): x → centre + Rot(w)(x − centre)
+    + v (joints unchanged)."""
+    from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
+
+    turn = axis_angle_to_quat(step[3:])
+    out = q.copy()
+    out[:3] = centre + quat_to_matrix(turn) @ (q[:3] - centre) + step[:3]
+    out[3:7] = quat_multiply(turn, q[3:7])
+    return out
 
 
 def refine_prediction(
