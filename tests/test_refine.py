@@ -257,3 +257,43 @@ def test_two_pointed_links_start_turned_along_their_points():
         u, v = u[:2] / np.linalg.norm(u[:2]), v[:2] / np.linalg.norm(v[:2])
         angle[align] = np.degrees(np.arccos(np.clip(u @ v, -1, 1)))
     assert angle[True] < 3 and angle[False] > 30, angle
+
+
+def test_one_pointed_finger_link_starts_facing_the_surface():
+    """One steered index-proximal point on a box's top face, the hand turned so the finger's
+    inner side faces sideways: the fit starts with the side of the link that faces the
+    grasp's middle turned down onto the face (a shift alone kept it sideways)."""
+    import torch
+    import trimesh
+
+    from dexter_lm.hand.kinematics import HandKinematics
+
+    surface = HandSurface.sample(points_per_link=32, seed=0)
+    kin = HandKinematics(dtype=torch.float64)
+    middle_links = ("rh_palm", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal",
+                    "rh_thdistal")  # fmt: skip
+
+    def inward(qpos):
+        pts = surface.world_points(np.atleast_2d(qpos), kin).numpy()[0]
+        cent = {k: pts[surface.link_of_point == CONTACT_LINKS.index(k)].mean(0)
+                for k in (*middle_links, "rh_ffproximal")}  # fmt: skip
+        d = np.mean([cent[k] for k in middle_links], axis=0) - cent["rh_ffproximal"]
+        return d / np.linalg.norm(d)
+
+    box = trimesh.creation.box(extents=(0.3, 0.3, 0.1))
+    pts, faces = trimesh.sample.sample_surface(box, 6000, seed=0)
+    normals = box.face_normals[faces]
+    point = np.array([0.02, 0.01, 0.05])  # top face, normal +z
+    q = WRAP_QPOS.copy()
+    # turn the hand so its inward direction is horizontal (90° off pointing down)
+    turn = Rotation.align_vectors([[1.0, 0, 0]], [inward(q)])[0]
+    w, x, y, z = q[3:7]
+    x, y, z, w = (turn * Rotation.from_quat([x, y, z, w])).as_quat()
+    q[3:7] = [w, x, y, z]
+    off = {}
+    for align in (True, False):
+        ref = GraspRefiner(RefineConfig(steps=1, align_link=align))
+        out, _ = ref.refine(q[None], pts, normals, contacts=[[("rh_ffproximal", point)]],
+                            steered=1)  # fmt: skip
+        off[align] = np.degrees(np.arccos(np.clip(-inward(out[0])[2], -1, 1)))
+    assert off[True] < 5 and off[False] > 60, off

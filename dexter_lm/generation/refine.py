@@ -76,6 +76,9 @@ class RefineConfig:
     # steered links start turned along the line between their points
     align_palm: bool = True
     align_pair: bool = True
+    # steering with one finger point: the hand turned about that link so the side of it that
+    # faces the grasp's middle faces the surface there
+    align_link: bool = True
     inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
 
     def __post_init__(self) -> None:
@@ -88,6 +91,10 @@ class RefineConfig:
         for name, value in vars(self).items():
             if not np.isfinite(value) or value < 0:
                 raise ValueError(f"RefineConfig.{name}: must be finite and >= 0, got {value}")
+
+
+# links whose centroids' mean is a pose's grasp middle
+_MIDDLE = ("rh_palm", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal", "rh_thdistal")
 
 
 def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
@@ -204,6 +211,18 @@ class GraspRefiner:
                         pivot = src_t[i] @ R[b].T + t[b]
                         R[b] = turn @ R[b]
                         t[b] = pivot - R[b] @ src_t[i]
+                    one_finger = len(links) == 1 and links.item() != palm
+                    if align and self.config.align_link and one_finger:
+                        li = links.item()
+                        inward = self._grasp_middle(local[b]) - src_t[0]
+                        n = dst_t[0] - target[b, li]
+                        if inward.norm() > 1e-3 and n.norm() > 1e-9:
+                            cur = R[b] @ (inward / inward.norm())
+                            into = -n / n.norm()
+                            turn = torch.as_tensor(_rotation_taking(cur.numpy(), into.numpy()))
+                            pivot = src_t[0] @ R[b].T + t[b]
+                            R[b] = turn @ R[b]
+                            t[b] = pivot - R[b] @ src_t[0]
                     if align and self.config.align_pair and len(links) == 2:
                         # two pointed links: the hand turned so the line between them points
                         # where the line between their points does (about the palm normal
@@ -223,6 +242,12 @@ class GraspRefiner:
                     world = src_t @ R[b].T + t[b]
                     t[b] = t[b] + (dst_t - world).mean(0)
         return t, R
+
+    def _grasp_middle(self, local: torch.Tensor) -> torch.Tensor:
+        """The middle of a pose's grasp (palm frame): the mean of the palm's and the five
+        distal links' centroids, where an object held by it would sit."""
+        cents = [local[self.link_of_point == CONTACT_LINKS.index(n)].mean(0) for n in _MIDDLE]
+        return torch.stack(cents).mean(0)
 
     def refine(
         self,
