@@ -35,18 +35,22 @@ def test_recipe_train_demo(tmp_path, capsys):
     capsys.readouterr()
     out = tmp_path / "demo"
     assert main(["demo", "--model", str(run), "--out", str(out), "--objects", "1",
-                 "--samples", "2", "--render", "1", "--workers", "1"]) == 0  # fmt: skip
+                 "--samples", "2", "--render", "1", "--workers", "1",
+                 "--candidates", "2"]) == 0  # fmt: skip
     printed = capsys.readouterr().out
     assert "report:" in printed
     report = (out / "report.md").read_text()
-    assert "| success |" in report and "parse rate: 8/8" in report
+    # 4 prompts × 2 grasps × 2 candidates sampled, every one counted
+    assert "| success |" in report and "parse rate: 16/16" in report
     demo = json.loads((out / "demo_info.json").read_text())
     assert demo["aggregate"]["n"] == 8 and 0.0 <= demo["aggregate"]["success_rate"] <= 1.0
-    assert set(demo["methods"]) == {"model", "model + refine"}
-    assert "| model + refine | 8 |" in report and "| model | 8 |" in report
-    assert {s["method"] for s in demo["steering"]} == {"model", "model + refine"}
-    eval_info = json.loads((out / "eval" / "eval_info.json").read_text())
-    assert len(eval_info["grasps"]) == 8
+    methods = {"model", "model + refine", "model + refine + rank"}
+    assert set(demo["methods"]) == methods
+    assert all(f"| {m} | 8 |" in report for m in methods)
+    assert {s["method"] for s in demo["steering"]} == methods
+    for sub in ("eval", "eval_refine", "eval_raw"):  # ranked, one refined sample, raw
+        eval_info = json.loads((out / sub / "eval_info.json").read_text())
+        assert len(eval_info["grasps"]) == 8
 
     res = tmp_path / "results"
     assert main(["results", "--data", str(data / "dataset"), "--model", str(run), "--woer",
@@ -81,6 +85,12 @@ def test_partial_clouds_see_part_of_the_object():
     assert 0.45 < len(cloud) / len(pts) < 0.95
     radial = np.linalg.norm(cloud, axis=1) - 0.04
     assert 0.001 < radial.std() < 0.01  # millimetre-scale depth noise, not none, not cm
+
+
+def test_demo_ranking_without_refinement_says_so(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["demo", "--out", str(out), "--candidates", "2", "--no-refine"]) == 2
+    assert "--candidates" in capsys.readouterr().err and not out.exists()
 
 
 def test_demo_with_a_wrong_model_dir_says_so(tmp_path, capsys):

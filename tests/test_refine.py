@@ -297,3 +297,25 @@ def test_one_pointed_finger_link_starts_facing_the_surface():
                             steered=1)  # fmt: skip
         off[align] = np.degrees(np.arccos(np.clip(-inward(out[0])[2], -1, 1)))
     assert off[True] < 5 and off[False] > 60, off
+
+
+def test_settle_opens_fingers_that_backing_out_pushes_deeper():
+    """The wrap 2 cm inside the cylinder with its fingers closed further into it: backing the
+    palm out alone pushes the far-side fingers deeper (past the protocol's 1 cm cap); opening
+    the penetrating fingers first, then closing them, leaves it under 2.5 mm and touching."""
+    from data_prep.synth.templates import TEMPLATES
+
+    prox = HandObjectProximity(cylinder_pieces())
+    q = inside_qpos(0.02)
+    templates = list(TEMPLATES.values())
+    closed = np.stack([t.close for t in templates])
+    nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
+    q[7:] += 0.6 * (nearest.close - q[7:])
+    depth = {}
+    for open_depth in (0.0, 0.01):
+        out = GraspRefiner(RefineConfig(settle_open_depth=open_depth)).settle(q[None], prox)
+        res = prox.query(out)
+        depth[open_depth] = max(res.max_penetration[0], res.self_penetration[0])
+        if open_depth:
+            assert (res.distance[0] < 0.002).sum() >= 4  # closed back onto the cylinder
+    assert depth[0.0] > 0.01 and depth[0.01] < 0.0025, depth

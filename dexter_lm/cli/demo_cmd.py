@@ -17,11 +17,14 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   4. refine each grasp: fit it to the contacts it wrote (and the steering ones) on the
      object's cloud, then settle it on the object in MuJoCo (--no-refine skips this),
   5. judge every grasp in MuJoCo, the model's own and the refined ones side by side (force
-     protocol: six 1 N pushes, hold < 5 cm / 15 deg),
-  6. write a report folder: report.md, eval/eval_info.json (refined), eval_raw/ (the model's
-     own), plots, renders of the best and worst refined grasps.
+     protocol: six 1 N pushes, hold < 5 cm / 15 deg); with --candidates C, also the best of
+     C refined samples per grasp, kept by the Q1 of its settled contacts (no simulation),
+  6. write a report folder: report.md, eval/eval_info.json (refined; ranked with
+     --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
+     own), plots, renders of the best and worst of them.
 
-No network, no data set needed. About 2-3 minutes on 2 cores (2 min 19 s in the last run).
+No network, no data set needed. About 3 minutes on 2 cores (2 min 51 s in the last run);
+--candidates 4 takes about four times the refinement time.
 
 Example:
   dexter demo --out demo_report
@@ -53,6 +56,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--temperature", type=float, default=1.0, help="sampling temperature")
     parser.add_argument("--render", type=int, default=3, help="best and worst renders (3 each)")
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=1,
+        help="refined samples per grasp to rank by Q1, keeping the best: adds a 'model + refine "
+        "+ rank' row (default 1: no ranking)",
+    )
     parser.add_argument(
         "--refine",
         action=argparse.BooleanOptionalAction,
@@ -107,6 +117,10 @@ def run(args: argparse.Namespace) -> int:
     from eval.api import evaluate_grasps
     from eval.experiments import steered_distances
 
+    if args.candidates < 1:
+        raise ValueError(f"--candidates: must be >= 1, got {args.candidates}")
+    if args.candidates > 1 and not args.refine:
+        raise ValueError("--candidates: ranking scores refined grasps; drop --no-refine")
     t_start = time.perf_counter()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -122,7 +136,10 @@ def run(args: argparse.Namespace) -> int:
         from dexter_lm.generation.refine import GraspRefiner
 
         refiner = GraspRefiner()
+    C = args.candidates
     methods = ["model + refine", "model"] if args.refine else ["model"]
+    if C > 1:
+        methods.insert(0, "model + refine + rank")
     rows: dict[str, dict[str, list]] = {
         m: {k: [] for k in ("qpos", "oid", "path", "cat", "instr", "gid", "contacts")}
         for m in methods
@@ -147,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
                 try:
                     pred = predict_grasps(
                         model, processor, points, text, contacts=cand,
-                        num_samples=args.samples, seed=args.seed + pi,
+                        num_samples=args.samples * C, seed=args.seed + pi,
                         temperature=args.temperature,
                     )  # fmt: skip
                 except ValueError:  # a requested point outside the model's contact range
@@ -162,7 +179,12 @@ def run(args: argparse.Namespace) -> int:
             parse["sequences"] += pred.stats["sampled"]
             parse["parsed"] += pred.stats["parsed"]
             tag = "free" if contacts is None else ("steer_point" if pi == 2 else "steer_links")
-            by_method = {"model": pred.grasps.qpos}
+            if len(pred.grasps) != args.samples * C:
+                raise RuntimeError(f"{meta['object_id']}: {len(pred.grasps)} of "
+                                   f"{args.samples * C} samples parsed")  # fmt: skip
+            # the first of each group of C is the one-sample grasp; ranking picks among all C
+            first = slice(None, None, C)
+            by_method = {"model": (pred.grasps.qpos[first], pred.contacts[first])}
             if refiner is not None:
                 t0 = time.perf_counter()
                 fitted = refine_prediction(
@@ -171,8 +193,14 @@ def run(args: argparse.Namespace) -> int:
                     refiner=refiner, seed=args.seed + pi,
                 )  # fmt: skip
                 t_refine += time.perf_counter() - t0
-                by_method["model + refine"] = fitted.grasps.qpos
-            for method, qpos in by_method.items():
+                by_method["model + refine"] = (fitted.grasps.qpos[first], fitted.contacts[first])
+                if C > 1:
+                    from dexter_lm.generation.rank import keep_best
+                    from dexter_lm.hand.contact import HandObjectProximity
+
+                    best = keep_best(fitted, HandObjectProximity(pieces), C)
+                    by_method["model + refine + rank"] = (best.grasps.qpos, best.contacts)
+            for method, (qpos, wrote) in by_method.items():
                 r = rows[method]
                 for k in range(len(qpos)):
                     r["qpos"].append(qpos[k])
@@ -181,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
                     r["cat"].append(meta["category"])
                     r["instr"].append(text)
                     r["gid"].append(f"{meta['object_id']}/{tag}/{pi}/{k}")
-                    r["contacts"].append(pred.contacts[k])
+                    r["contacts"].append(wrote[k])
                 if tag == "steer_point":
                     # where did the steered link land? nearest point of its surface to the request
                     asked = [{"contacts": [{"link": link, "point": point}]}] * len(qpos)
@@ -203,13 +231,16 @@ def run(args: argparse.Namespace) -> int:
     write_grasp_table(out / "grasps.parquet", tables[main])
     if refiner is not None:
         write_grasp_table(out / "grasps_raw.parquet", tables["model"])
+    if C > 1:
+        write_grasp_table(out / "grasps_refine.parquet", tables["model + refine"])
     t_gen = time.perf_counter() - t_start
     n = len(tables[main])
     refined = f" (refinement {t_refine:.0f} s)" if refiner is not None else ""
     print(f"generated {n} grasps in {t_gen:.0f} s{refined}; judging in MuJoCo …")
     infos = {}
     for method in methods:
-        folder = out / ("eval" if method == main else "eval_raw")
+        sub = "eval" if method == main else {"model": "eval_raw"}.get(method, "eval_refine")
+        folder = out / sub
         infos[method] = evaluate_grasps(tables[method], "force", workers=args.workers,
                                         out_dir=folder, progress=True)  # fmt: skip
     info = infos[main]
@@ -295,7 +326,8 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds, 
               + (f" (of which refinement {refine_seconds:.0f} s)" if len(summary) > 1 else ""),
               "", "`model` is what the network wrote; `model + refine` fits each grasp to the "
               "contacts it wrote on the object cloud, then settles it on the object in MuJoCo "
-              "(see the README). The tables below are for "
+              "(see the README); `+ rank` keeps the best of several refined samples by the Q1 "
+              "of its settled contacts (no simulation). The tables below are for "
               f"**{main}**.", "", "## Per object", "",
               "| object | grasps | success |", "|---|---|---|"]  # fmt: skip
     by_obj: dict[str, list[bool]] = {}

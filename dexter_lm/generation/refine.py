@@ -79,6 +79,10 @@ class RefineConfig:
     # steering with one finger point: the hand turned about that link so the side of it that
     # faces the grasp's middle faces the surface there
     align_link: bool = True
+    # without steering: where backing the palm out leaves the hand deeper than this (m; the
+    # protocol's pre-check rejects 1 cm) in the object or itself, settle opens the
+    # penetrating fingers first (0: never)
+    settle_open_depth: float = 0.01
     inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
 
     def __post_init__(self) -> None:
@@ -455,7 +459,11 @@ class GraspRefiner:
             ]
             if targets:
                 q = self._settle_steered(q, proximity, targets, nearest)
-            q = self._back_out(q, proximity)
+            backed = self._back_out(q, proximity)
+            if not targets and self.config.settle_open_depth > 0:
+                q = self._open_and_back_out(q, backed, proximity, nearest)
+            else:
+                q = backed
             every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
             out[b] = close_fingers(q, every, proximity)
         return out
@@ -481,9 +489,62 @@ class GraspRefiner:
             q[:3] += away * (depth.max() - limit / 2)
         return q
 
+    def _open_and_back_out(self, q, backed, proximity, template) -> np.ndarray:
+        """Where backing the palm out left the hand deep (``backed``): a finger on the far
+        side of a thin part went deeper as the palm came out. Then open the penetrating
+        fingers first (closing brings them back), back out, and again while a finger went
+        in; kept if it ends shallower than ``backed``. Only for a hand deeper in the object, or
+        in itself, than ``settle_open_depth``: a grasp a few millimetres deep often holds
+        (the squeeze), and opening its fingers loses it."""
+
+        def excess(qq):
+            res, depth, _ = self._penetration(qq, proximity)
+            inner = _self_depth(res, (1, len(depth)))[0]
+            return max(depth.max(), inner.max()) - self.config.settle_open_depth
+
+        before = excess(backed)
+        if before <= 0:
+            return backed
+        for _ in range(3):
+            q, opened = self._open_fingers(q, proximity, template)
+            q = self._back_out(q, proximity)
+            if not opened:
+                break
+        return q if excess(q) < before else backed
+
+    def _open_fingers(self, q, proximity, template, keep=(), res=None):
+        """Each finger (not in ``keep``) deeper in the object, or in another finger, than the
+        limits opened towards the template's pre-shape just enough to come out (the least
+        of four steps that does; the best of them if none does) → (pose, whether any moved)."""
+        from data_prep.synth.closing import FINGER_JOINTS, FINGER_LINKS
+
+        limit, self_limit = self.config.settle_penetration, 0.002
+        if res is None:
+            res = proximity.query(q[None])
+        depth = -res.distance[0]
+        self_depth = _self_depth(res, (1, *depth.shape))[0]
+        q = q.copy()
+        opened = False
+        for f, links in FINGER_LINKS.items():
+            sl = FINGER_JOINTS[f]
+            worst = np.maximum(depth[links] - limit, self_depth[links] - self_limit).max()
+            if f in keep or worst <= 0:
+                continue
+            pre = template.open[sl.start - 7 : sl.stop - 7]
+            trial = np.repeat(q[None], 4, axis=0)
+            for i, frac in enumerate((0.25, 0.5, 0.75, 1.0)):
+                trial[i, sl] = q[sl] + frac * (pre - q[sl])
+            got = proximity.query(trial)
+            self_got = _self_depth(got, (4, *depth.shape))[:, links]
+            over = np.maximum(-got.distance[:, links] - limit, self_got - self_limit).max(1)
+            best = int(np.argmax(over <= 0)) if (over <= 0).any() else int(np.argmin(over))
+            if over[best] < worst - 1e-4:
+                q[sl] = trial[best, sl]
+                opened = True
+        return q, opened
+
     def _settle_steered(self, q, proximity, targets, template, rounds: int = 16) -> np.ndarray:
         """Penetration resolved around the steered links (see :meth:`settle`)."""
-        from data_prep.synth.closing import FINGER_JOINTS, FINGER_LINKS
         from dexter_lm.hand.surface import link_point_distance
 
         limit = self.config.settle_penetration
@@ -526,20 +587,7 @@ class GraspRefiner:
             # fingers that carry no steered link are opened just enough to come out (the least
             # deep of four steps towards the pre-shape); close_fingers brings them back onto
             # the surface afterwards
-            opened = False
-            for f, links in FINGER_LINKS.items():
-                sl = FINGER_JOINTS[f]
-                if f in keep_fingers or not deep[links].any():
-                    continue
-                pre = template.open[sl.start - 7 : sl.stop - 7]
-                trial = np.repeat(q[None], 4, axis=0)
-                for i, frac in enumerate((0.25, 0.5, 0.75, 1.0)):
-                    trial[i, sl] = q[sl] + frac * (pre - q[sl])
-                d = (-proximity.query(trial).distance[:, links]).max(1)
-                best = int(np.argmax(d <= limit)) if (d <= limit).any() else int(np.argmin(d))
-                if d[best] < depth[links].max() - 1e-4:
-                    q[sl] = trial[best, sl]
-                    opened = True
+            q, opened = self._open_fingers(q, proximity, template, keep_fingers, res)
             if opened:
                 continue
             # a small rigid motion x → centre + Rot(w)(x − centre) + v, linearised as
@@ -591,6 +639,12 @@ class GraspRefiner:
             else:
                 size = size / 2
         return q
+
+
+def _self_depth(res, shape) -> np.ndarray:
+    """Per-link depth in another finger (zeros where the query did not compute it)."""
+    got = res.self_penetration_link
+    return np.zeros(shape) if got is None else np.asarray(got).reshape(shape)
 
 
 def moved(q: np.ndarray, step: np.ndarray, centre: np.ndarray) -> np.ndarray:
