@@ -490,27 +490,31 @@ class GraspRefiner:
         return q
 
     def _open_and_back_out(self, q, backed, proximity, template) -> np.ndarray:
-        """Where backing the palm out left the hand deep (``backed``): a finger on the far
-        side of a thin part went deeper as the palm came out. Then open the penetrating
-        fingers first (closing brings them back), back out, and again while a finger went
-        in; kept if it ends shallower than ``backed``. Only for a hand deeper in the object, or
-        in itself, than ``settle_open_depth``: a grasp a few millimetres deep often holds
-        (the squeeze), and opening its fingers loses it."""
+        """Where backing the palm out left the hand deeper, in the object or in itself, than
+        ``settle_open_depth`` (``backed``): a finger on the far side of a thin part went
+        deeper as the palm came out. Then open the penetrating fingers first (closing brings
+        them back) and back out, for up to four rounds; the shallowest pose is kept
+        (``backed`` if none is shallower). Shallower grasps are left alone: a grasp a few
+        millimetres deep often holds (the squeeze), and opening its fingers loses it."""
 
         def excess(qq):
             res, depth, _ = self._penetration(qq, proximity)
             inner = _self_depth(res, (1, len(depth)))[0]
             return max(depth.max(), inner.max()) - self.config.settle_open_depth
 
-        before = excess(backed)
-        if before <= 0:
+        best, least = backed, excess(backed)
+        if least <= 0:
             return backed
-        for _ in range(3):
-            q, opened = self._open_fingers(q, proximity, template)
+        # palm and far-side fingers trade depth as the palm moves: a few rounds, the best kept
+        for _ in range(4):
+            q, _ = self._open_fingers(q, proximity, template)
             q = self._back_out(q, proximity)
-            if not opened:
+            got = excess(q)
+            if got < least:
+                best, least = q, got
+            if got <= 0:
                 break
-        return q if excess(q) < before else backed
+        return best
 
     def _open_fingers(self, q, proximity, template, keep=(), res=None):
         """Each finger (not in ``keep``) deeper in the object, or in another finger, than the
