@@ -433,7 +433,9 @@ class GraspRefiner:
         resolved, then every finger closed until it touches.
 
         Without ``steer`` (or for a grasp whose list is empty) the palm is backed out along the
-        penetrating links' normals. ``steer[b]`` (grasp b's user contacts, link and object-frame
+        penetrating links' normals; where that leaves the hand deeper than
+        ``settle_open_depth``, the penetrating fingers are opened first (see
+        :meth:`_open_and_back_out`). ``steer[b]`` (grasp b's user contacts, link and object-frame
         point; link-only contacts are skipped) keeps those links where they were asked to be:
         penetrating fingers that carry no steered link are opened towards their pre-shape just
         enough to come out, and the rest of the penetration is resolved by a rigid motion that
