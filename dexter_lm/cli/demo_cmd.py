@@ -23,8 +23,8 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
      --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
      own), plots, renders of the best and worst of them.
 
-No network, no data set needed. About 3 minutes on 2 cores (2 min 51 s in the last run);
---candidates 4 takes about four times the refinement time.
+No network, no data set needed. About 3 minutes on 2 cores (2 min 36 s in the last run);
+--candidates 4 about 8 minutes (8 min 18 s).
 
 Example:
   dexter demo --out demo_report
