@@ -3,7 +3,9 @@
 - grasps are grouped by scene and sent to workers in small chunks; each worker compiles a
   scene once and keeps the few most recent ones;
 - every verdict is appended to ``DIR/results_<protocol>.jsonl`` as it arrives, so a killed run
-  resumes where it stopped: grasps whose ``grasp_id`` is already there are skipped;
+  resumes where it stopped: grasps whose ``grasp_id`` is already there are skipped, unless
+  what was judged has changed (pose, stages, object, scale, protocol or derive rule, kept as
+  each record's ``input_key``): a changed grasp under an old id is judged again;
 - verdicts do not depend on the number of workers: every grasp starts from a full reset of its
   scene, and nothing is shared between grasps.
 """
@@ -166,6 +168,18 @@ def load_results(out_dir: str | Path, protocol: str) -> dict[str, dict]:
     return done
 
 
+def input_key(item, config: ProtocolConfig, rule: DeriveRule) -> str:
+    """A digest of everything a verdict depends on, so a resumed run can tell a grasp it has
+    judged from a changed one under the same id."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for arr in (item.qpos, item.pregrasp, item.squeeze):
+        h.update(b"-" if arr is None else np.asarray(arr, dtype=np.float64).tobytes())
+    h.update(f"{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode())
+    return h.hexdigest()[:16]
+
+
 def _json_default(obj):
     if isinstance(obj, np.ndarray):
         return obj.tolist()
@@ -211,12 +225,14 @@ def evaluate_items(
     wanted = {it.grasp_id for it in items}
     if len(wanted) != len(items):
         raise ValueError("grasp_id: values must be unique within one evaluation")
+    keys = {it.grasp_id: input_key(it, config, rule) for it in items}
+    done = {k: v for k, v in done.items() if k in keys and v.get("input_key") == keys[k]}
     pending = [it for it in items if it.grasp_id not in done]
     sink = None
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         sink = results_path(out_dir, config.name).open("a")
-    results = {k: v for k, v in done.items() if k in wanted}
+    results = dict(done)
     bar = tqdm(total=len(items), initial=len(items) - len(pending), disable=not progress,
                desc=f"eval {config.name}", unit="grasp")  # fmt: skip
     work = chunks(pending, chunk_size)
@@ -224,6 +240,7 @@ def evaluate_items(
     def take(batch: list[dict]) -> None:
         for rec in batch:
             rec = _clean(rec)
+            rec["input_key"] = keys[rec["grasp_id"]]
             results[rec["grasp_id"]] = rec
             if sink is not None:
                 sink.write(json.dumps(rec) + "\n")

@@ -65,6 +65,23 @@ def test_rerun_skips_judged_grasps(cylinder_path, tmp_path):
     assert len(load_results(tmp_path, "force")) == 3
 
 
+def test_rerun_judges_a_changed_grasp_under_an_old_id(cylinder_path, tmp_path):
+    """The same ids with one pose changed (the wrap replaced by the grasp inside the object):
+    only that one is judged again, and its new verdict is the one returned."""
+    from dataclasses import replace
+
+    items = _items(cylinder_path)
+    by_id = {it.grasp_id: it for it in items}
+    first = evaluate_items([by_id["wrap"], by_id["away"]], metrics=FAST, out_dir=tmp_path,
+                           progress=False)  # fmt: skip
+    assert first[0]["success"]
+    changed = replace(by_id["wrap"], qpos=by_id["inside"].qpos)
+    second = evaluate_items([changed, by_id["away"]], metrics=FAST, out_dir=tmp_path,
+                            progress=False)  # fmt: skip
+    assert second[0]["reason"] == "penetration" and second[1] == first[1]
+    assert len(results_path(tmp_path, "force").read_text().splitlines()) == 3
+
+
 def test_cli_writes_report_with_schema(cylinder_path, tmp_path, capsys):
     items = _items(cylinder_path)[1:]  # the cheap ones: away, inside (no NaN: tables refuse it)
     table = GraspTable(
