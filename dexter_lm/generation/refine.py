@@ -212,9 +212,7 @@ class GraspRefiner:
                         flush = n / n.norm().clamp_min(1e-12)
                         cur = R[b] @ torch.as_tensor(PALM_NORMAL, dtype=R.dtype)
                         turn = torch.as_tensor(_rotation_taking(cur.numpy(), -flush.numpy()))
-                        pivot = src_t[i] @ R[b].T + t[b]
-                        R[b] = turn @ R[b]
-                        t[b] = pivot - R[b] @ src_t[i]
+                        R[b], t[b] = _turned_about(R[b], t[b], turn, src_t[i])
                     one_finger = len(links) == 1 and links.item() != palm
                     if align and self.config.align_link and one_finger:
                         li = links.item()
@@ -224,9 +222,7 @@ class GraspRefiner:
                             cur = R[b] @ (inward / inward.norm())
                             into = -n / n.norm()
                             turn = torch.as_tensor(_rotation_taking(cur.numpy(), into.numpy()))
-                            pivot = src_t[0] @ R[b].T + t[b]
-                            R[b] = turn @ R[b]
-                            t[b] = pivot - R[b] @ src_t[0]
+                            R[b], t[b] = _turned_about(R[b], t[b], turn, src_t[0])
                     if align and self.config.align_pair and len(links) == 2:
                         # two pointed links: the hand turned so the line between them points
                         # where the line between their points does (about the palm normal
@@ -645,6 +641,14 @@ class GraspRefiner:
             else:
                 size = size / 2
         return q
+
+
+def _turned_about(R: torch.Tensor, t: torch.Tensor, turn: torch.Tensor, local: torch.Tensor):
+    """Palm rotation and position after turning the hand by ``turn`` about the point that is
+    ``local`` in the palm frame (that point stays where it is)."""
+    pivot = local @ R.T + t
+    R = turn @ R
+    return R, pivot - R @ local
 
 
 def _self_depth(res, shape) -> np.ndarray:
