@@ -161,14 +161,19 @@ def generate_for_rows(
                 steered=len(steer),
                 refiner=refiner,
                 seed=seed + i,
+                polish=len(pred.grasps) == 1,
             )
             if len(pred.grasps) > 1:
                 from dexter_lm.generation.rank import keep_best
+                from dexter_lm.generation.refine import polish_prediction
                 from dexter_lm.hand.contact import HandObjectProximity
 
                 if ("prox",) + key not in pieces_cache:
                     pieces_cache[("prox",) + key] = HandObjectProximity(pieces)
-                pred = keep_best(pred, pieces_cache[("prox",) + key], len(pred.grasps))
+                prox = pieces_cache[("prox",) + key]
+                pred = keep_best(pred, prox, len(pred.grasps))
+                if not steer:  # ranked on the settled scores, then the kept one polished
+                    pred = polish_prediction(pred, prox, refiner)
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
         parse["sequences"] += pred.stats["sampled"]

@@ -319,3 +319,52 @@ def test_settle_opens_fingers_that_backing_out_pushes_deeper():
         if open_depth:
             assert (res.distance[0] < 0.002).sum() >= 4  # closed back onto the cylinder
     assert depth[0.0] > 0.01 and depth[0.01] < 0.0025, depth
+
+
+def test_polish_turns_a_dropping_grasp_into_one_that_holds(refiner, pieces, proximity):
+    """The wrap turned 34° about the palm's x axis: settled, its contacts have little force
+    closure and it drops; polished (palm moved, fingers closed afresh), it holds. The wrap
+    itself scores above the threshold and comes back unchanged."""
+    from eval_fixtures import palm_axes
+
+    from data_prep.synth.placement import PALM_FACE
+    from dexter_lm.generation.rank import grasp_scores
+    from dexter_lm.generation.refine import moved
+    from eval.api import SuccessTest
+    from eval.scene import GraspScene, SimOptions
+
+    R = palm_axes(WRAP_QPOS)
+    turned = moved(WRAP_QPOS, np.r_[np.zeros(3), -0.6 * R[:, 0]], WRAP_QPOS[:3] + R @ PALM_FACE)
+    settled = refiner.settle(turned[None], proximity)
+    before = grasp_scores(settled, proximity)[0]
+    scene = GraspScene(pieces, SimOptions(visual_meshes=False))
+    assert before < refiner.config.polish_below, f"test setup: scores {before}"
+    assert not SuccessTest(scene).check(settled[0]).success, "test setup: must drop"
+    polished, moves = refiner.polish(settled, proximity)
+    assert moves[0] >= 1 and grasp_scores(polished, proximity)[0] > before
+    assert -proximity.query(polished).distance.min() < 0.0025
+    assert SuccessTest(scene).check(polished[0]).success
+    same, none = refiner.polish(np.stack([WRAP_QPOS, WRAP_QPOS]), proximity)
+    assert none.tolist() == [0, 0] and np.array_equal(same[0], WRAP_QPOS)
+    off, _ = GraspRefiner(RefineConfig(polish_below=0)).polish(settled, proximity)
+    assert np.array_equal(off, settled)
+    with pytest.raises(ValueError, match="qpos"):
+        refiner.polish(settled[0], proximity)
+
+
+def test_refine_prediction_polishes_unsteered_grasps_only(refiner, cloud, pieces, wrap_contacts):
+    from dexter_lm.generation.refine import polish_prediction
+
+    pred = GraspPrediction(
+        grasps=Grasp(WRAP_QPOS[None]), actions=np.zeros((1, 29), int),
+        contacts=[wrap_contacts], token_ids=[[0]], centre=np.zeros(3), stats={},
+    )  # fmt: skip
+    free = refine_prediction(pred, cloud, pieces=pieces, refiner=refiner)
+    assert free.stats["refine"]["polished"] in (0, 1)
+    steered = refine_prediction(pred, cloud, pieces=pieces, steered=2, refiner=refiner)
+    assert steered.stats["refine"]["polished"] is None
+    later = refine_prediction(pred, cloud, pieces=pieces, refiner=refiner, polish=False)
+    assert later.stats["refine"]["polished"] is None
+    done = polish_prediction(later, HandObjectProximity(pieces), refiner)
+    assert np.allclose(done.grasps.qpos, free.grasps.qpos)
+    assert done.stats["refine"]["polished"] == free.stats["refine"]["polished"]

@@ -190,16 +190,28 @@ def run(args: argparse.Namespace) -> int:
                 fitted = refine_prediction(
                     pred, points, normals=normals, pieces=pieces,
                     steered=0 if contacts is None else len(contacts),
-                    refiner=refiner, seed=args.seed + pi,
+                    refiner=refiner, seed=args.seed + pi, polish=C == 1,
                 )  # fmt: skip
-                t_refine += time.perf_counter() - t0
-                by_method["model + refine"] = (fitted.grasps.qpos[first], fitted.contacts[first])
                 if C > 1:
+                    from dataclasses import replace
+
                     from dexter_lm.generation.rank import keep_best
+                    from dexter_lm.generation.refine import polish_prediction
                     from dexter_lm.hand.contact import HandObjectProximity
 
-                    best = keep_best(fitted, HandObjectProximity(pieces), C)
+                    # ranked on the settled scores; the kept grasps, and the one-sample row's
+                    # first of each group, polished after (as a one-sample run polishes)
+                    proximity = HandObjectProximity(pieces)
+                    best = keep_best(fitted, proximity, C)
+                    one = replace(fitted, grasps=Grasp(fitted.grasps.qpos[first]))
+                    if contacts is None:
+                        best = polish_prediction(best, proximity, refiner)
+                        one = polish_prediction(one, proximity, refiner)
+                    by_method["model + refine"] = (one.grasps.qpos, fitted.contacts[first])
                     by_method["model + refine + rank"] = (best.grasps.qpos, best.contacts)
+                else:
+                    by_method["model + refine"] = (fitted.grasps.qpos, fitted.contacts)
+                t_refine += time.perf_counter() - t0
             for method, (qpos, wrote) in by_method.items():
                 r = rows[method]
                 for k in range(len(qpos)):

@@ -220,9 +220,11 @@ def run(args: argparse.Namespace) -> int:
         from dexter_lm.geometry.convex_obj import load_convex_pieces
 
         pieces = load_convex_pieces(collide, args.scale) if collide else None
+        # with candidates, the ranking reads the settled grasps' own scores: polish after it
         pred = refine_prediction(
-            pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed
-        )
+            pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed,
+            polish=args.candidates == 1,
+        )  # fmt: skip
         if args.candidates > 1:
             from dataclasses import replace
 
@@ -240,7 +242,12 @@ def run(args: argparse.Namespace) -> int:
                     contacts=pred.contacts[keep], token_ids=pred.token_ids[keep],
                     raw_grasps=Grasp(pred.raw_grasps.qpos[keep]),
                 )  # fmt: skip
-            pred = keep_best(pred, HandObjectProximity(pieces), args.candidates)
+            proximity = HandObjectProximity(pieces)
+            pred = keep_best(pred, proximity, args.candidates)
+            if not args.contact:
+                from dexter_lm.generation.refine import polish_prediction
+
+                pred = polish_prediction(pred, proximity)
             n = len(pred.grasps)
         refine_seconds = time.perf_counter() - t1
     table = GraspTable(

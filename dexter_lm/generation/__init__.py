@@ -2,7 +2,12 @@
 
 from dexter_lm.generation.grammar import GraspGrammar, GraspGrammarLogitsProcessor
 from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
-from dexter_lm.generation.refine import GraspRefiner, RefineConfig, refine_prediction
+from dexter_lm.generation.refine import (
+    GraspRefiner,
+    RefineConfig,
+    polish_prediction,
+    refine_prediction,
+)
 
 __all__ = [
     "GraspGrammar",
@@ -11,6 +16,7 @@ __all__ = [
     "GraspRefiner",
     "RefineConfig",
     "parse_contacts",
+    "polish_prediction",
     "predict_grasps",
     "refine_prediction",
 ]

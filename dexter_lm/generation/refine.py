@@ -32,6 +32,10 @@ the palm.
 
 Steering contacts (given by the user) weigh ``w_contact``; contacts the model wrote itself weigh
 ``w_model_contact``: they agree with the object less well than a user's.
+
+:meth:`GraspRefiner.polish` is the last step for unsteered grasps on a mesh: a settled grasp
+whose contacts have too little force closure (Q1 below ``polish_below``) is searched for a
+better palm pose nearby, closing the fingers afresh at each one (geometry only, no simulation).
 """
 
 from __future__ import annotations
@@ -84,6 +88,12 @@ class RefineConfig:
     # penetrating fingers first (0: never)
     settle_open_depth: float = 0.01
     inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
+    # polish(): a settled unsteered grasp whose contacts' Q1 is below this gets a local search
+    # over its palm pose (0: never); chosen on seen_val with the steps below (see polish())
+    polish_below: float = 0.004
+    polish_step: float = 0.01  # m along each palm axis
+    polish_turn: float = 0.26  # rad (15°) about each palm axis, through the palm face
+    polish_rounds: int = 4
 
     def __post_init__(self) -> None:
         for name in ("steps", "points_per_link", "cloud_points"):  # settle_search_evals may be 0
@@ -466,6 +476,74 @@ class GraspRefiner:
             out[b] = close_fingers(q, every, proximity)
         return out
 
+    def polish(self, qpos: np.ndarray, proximity) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 29) settled grasps → (B, 29) grasps and (B,) the number of moves each made.
+
+        A grasp whose settled contacts score below ``polish_below`` (the ranking score,
+        :func:`~dexter_lm.generation.rank.grasp_scores`: Q1 of the links within 1 cm) is
+        improved by a hill climb over its palm pose: from the pose with the fingers opened to
+        the nearest template's pre-shape, twelve moves (``polish_step`` along and
+        ``polish_turn`` about each palm axis, turning through the palm face); each move whose
+        open hand is not in the object is closed (the data engine's closing) and scored, and
+        the best one that beats the grasp so far becomes the next centre, for up to
+        ``polish_rounds`` rounds. Grasps that score well enough are returned unchanged, and a
+        returned grasp never scores lower than it came in. Steered grasps must not be passed:
+        moving the palm would carry their links off their points.
+
+        Chosen on seen_val (144 rows × 4 candidates, force protocol): polishing the grasps
+        below 0.004 held 35.6 → 41.1 % of the candidates (the first of each row 30.6 →
+        38.2 %), and the best of four, ranked by the score before polishing, 68.1 → 68.8 %.
+        Thresholds of 0.002 and 0.008 did about as well. Ranking on polished scores held less
+        (63.2 % with every grasp polished): polishing inflates the score it ranks by, so
+        ranking comes first (:func:`polish_prediction`).
+        """
+        from dataclasses import replace
+
+        from data_prep.synth.closing import close_fingers
+        from data_prep.synth.placement import PALM_FACE
+        from data_prep.synth.templates import TEMPLATES
+        from dexter_lm.generation.rank import grasp_scores
+        from dexter_lm.grasp.rotation import quat_to_matrix
+
+        cfg = self.config
+        out = np.array(qpos, dtype=np.float64, copy=True)
+        if out.ndim != 2 or out.shape[1] != 29:
+            raise ValueError(f"qpos: expected shape (B, 29), got {out.shape}")
+        moves = np.zeros(len(out), dtype=int)
+        if cfg.polish_below <= 0 or cfg.polish_rounds < 1 or len(out) == 0:
+            return out, moves
+        templates = list(TEMPLATES.values())
+        closed = np.stack([t.close for t in templates])
+        scores = grasp_scores(out, proximity)
+        for b in np.flatnonzero(scores < cfg.polish_below):
+            nearest = templates[int(np.argmin(np.abs(closed - out[b, 7:]).sum(1)))]
+            every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
+            centre = out[b].copy()
+            centre[7:] = nearest.open
+            best, here = out[b], scores[b]
+            for _ in range(int(cfg.polish_rounds)):
+                R = quat_to_matrix(centre[3:7])
+                pivot = centre[:3] + R @ PALM_FACE
+                trials = np.stack([
+                    moved(centre, sign * np.r_[cfg.polish_step * R[:, a], np.zeros(3)], pivot)
+                    if kind == 0 else
+                    moved(centre, sign * np.r_[np.zeros(3), cfg.polish_turn * R[:, a]], pivot)
+                    for a in range(3) for sign in (-1.0, 1.0) for kind in (0, 1)
+                ])  # fmt: skip
+                depth = -proximity.query(trials).distance.min(1)
+                step = None
+                for trial in trials[depth <= cfg.settle_penetration]:
+                    grasp = close_fingers(trial, every, proximity)
+                    score = grasp_scores(grasp, proximity)[0]
+                    if score > here:
+                        best, here, step = grasp, score, trial
+                if step is None:
+                    break
+                centre = step
+                moves[b] += 1
+            out[b] = best
+        return out, moves
+
     def _penetration(self, q: np.ndarray, proximity):
         """MuJoCo's per-link result for one pose, its depths and which exceed the limit."""
         res = proximity.query(q[None])
@@ -678,12 +756,14 @@ def refine_prediction(
     steered: int = 0,
     refiner: GraspRefiner | None = None,
     seed: int = 0,
+    polish: bool = True,
 ):
     """A :class:`~dexter_lm.generation.predict.GraspPrediction` with its grasps refined.
 
     ``pieces`` (the object's convex pieces) adds :meth:`GraspRefiner.settle` on the exact
-    geometry; without them only the cloud fit runs. The model's own grasps stay in
-    ``raw_grasps``; ``stats["refine"]`` says what ran.
+    geometry and, for unsteered grasps, :meth:`GraspRefiner.polish` (``polish=False`` leaves
+    it to :func:`polish_prediction`, after ranking); without them only the cloud fit runs.
+    The model's own grasps stay in ``raw_grasps``; ``stats["refine"]`` says what ran.
     """
     from dataclasses import replace
 
@@ -702,14 +782,37 @@ def refine_prediction(
         steered=steered,
         seed=seed,
     )
+    polished = None
     if pieces:
         steer = [list(cs[:steered]) for cs in pred.contacts] if steered else None
-        q = refiner.settle(q, HandObjectProximity(pieces), steer=steer)
+        proximity = HandObjectProximity(pieces)
+        q = refiner.settle(q, proximity, steer=steer)
+        if polish and not steered:
+            q, moves = refiner.polish(q, proximity)
+            polished = int((moves > 0).sum())
     stats = dict(pred.stats)
     stats["refine"] = {
         "settled": bool(pieces),
+        "polished": polished,
         "fit_contact_mm_median": float(np.nanmedian(figures["contact_mm"]))
         if np.isfinite(figures["contact_mm"]).any()
         else None,
     }
     return replace(pred, grasps=Grasp(q), raw_grasps=pred.grasps, stats=stats)
+
+
+def polish_prediction(pred, proximity, refiner: GraspRefiner | None = None):
+    """:meth:`GraspRefiner.polish` on a prediction's (settled, unsteered) grasps: the step
+    :func:`refine_prediction` leaves out with ``polish=False``, run after ranking so that the
+    ranking sees the grasps' own scores (polished scores are inflated: ranking on them held
+    63.2 % on seen_val, against 68.8 % ranking first)."""
+    from dataclasses import replace
+
+    from dexter_lm.grasp.grasp import Grasp
+
+    if len(pred.grasps) == 0:
+        return pred
+    q, moves = (refiner or GraspRefiner()).polish(pred.grasps.qpos, proximity)
+    stats = dict(pred.stats)
+    stats["refine"] = {**stats.get("refine", {}), "polished": int((moves > 0).sum())}
+    return replace(pred, grasps=Grasp(q), stats=stats)
