@@ -1,4 +1,4 @@
-"""Refinement throughput: the shipped model's grasps of a cylinder, fitted and settled."""
+"""Refinement throughput: the shipped model's grasps of a cylinder, fitted, settled, polished."""
 
 from __future__ import annotations
 
@@ -8,14 +8,16 @@ import numpy as np
 
 
 def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
-    """Grasps/s of sampling and of refining the same grasps (fit on the cloud, then settle on
-    the mesh), and refinement's cost relative to sampling, measured in the same run."""
+    """Grasps/s of sampling and of refining the same grasps (fit on the cloud, settle on the
+    mesh, then polish the ones with little force closure), and refinement's cost relative to
+    sampling, measured in the same run; polish is timed on its own too."""
     import torch
     import trimesh
 
     from dexter_lm.cli.generate_cmd import resolve_model_dir
     from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.generation.refine import GraspRefiner, refine_prediction
+    from dexter_lm.generation.refine import GraspRefiner, polish_prediction, refine_prediction
+    from dexter_lm.hand.contact import HandObjectProximity
     from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
 
     torch.set_num_threads(threads)
@@ -30,8 +32,12 @@ def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
     pred = predict_grasps(model, processor, points, "Grasp the cylinder.", num_samples=samples)
     gen_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    refine_prediction(pred, points, pieces=pieces, refiner=refiner)
-    refine_s = time.perf_counter() - t0
+    settled = refine_prediction(pred, points, pieces=pieces, refiner=refiner, polish=False)
+    settle_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    polished = polish_prediction(settled, HandObjectProximity(pieces), refiner)
+    polish_s = time.perf_counter() - t0
+    refine_s = settle_s + polish_s
     return {
         "grasps": samples,
         "threads": threads,
@@ -40,4 +46,6 @@ def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
         "refine_grasps_per_s": samples / refine_s,
         "refine_s_per_grasp": refine_s / samples,
         "refine_cost_vs_generation": refine_s / gen_s,
+        "polish_s_per_grasp": polish_s / samples,
+        "polished": polished.stats["refine"]["polished"],
     }

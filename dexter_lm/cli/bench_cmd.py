@@ -15,7 +15,7 @@ JSON object: for each figure its value and the same-run ratio its issue names.
 
   generation  grasps/s at batch 32 (default model size), ratio to a matmul FLOP roofline
   training    tokens/s and peak memory of a default-size train step
-  refinement  grasps/s of contact-guided refinement (fit + settle) of 16 shipped-model grasps
+  refinement  grasps/s of contact-guided refinement (fit, settle, polish) of 16 shipped-model grasps
               of a cylinder, and its cost relative to sampling them, same run
   evaluation  force-protocol grasps judged per second with --workers, ratio to a bare mj_step
               loop over the same steps on the same scenes

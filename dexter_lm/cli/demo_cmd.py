@@ -15,7 +15,8 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   2. generate grasps for several instructions with the shipped default model,
   3. steer some with contact prompts (a link, or a link and a point on the object),
   4. refine each grasp: fit it to the contacts it wrote (and the steering ones) on the
-     object's cloud, then settle it on the object in MuJoCo (--no-refine skips this),
+     object's cloud, settle it on the object in MuJoCo, and polish an unsteered grasp whose
+     contacts have little force closure (--no-refine skips all this),
   5. judge every grasp in MuJoCo, the model's own and the refined ones side by side (force
      protocol: six 1 N pushes, hold < 5 cm / 15 deg); with --candidates C, also the best of
      C refined samples per grasp, kept by the Q1 of its settled contacts (no simulation),
@@ -23,8 +24,8 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
      --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
      own), plots, renders of the best and worst of them.
 
-No network, no data set needed. About 3 minutes on 2 cores (2 min 36 s in the last run);
---candidates 4 about 8 minutes (8 min 18 s).
+No network, no data set needed. About 3-4 minutes on 2 cores (3 min 26 s in the last run);
+--candidates 4 about 10 minutes (10 min 13 s).
 
 Example:
   dexter demo --out demo_report
