@@ -194,8 +194,6 @@ def run(args: argparse.Namespace) -> int:
                     refiner=refiner, seed=args.seed + pi, polish=C == 1,
                 )  # fmt: skip
                 if C > 1:
-                    from dataclasses import replace
-
                     from dexter_lm.generation.rank import keep_best
                     from dexter_lm.generation.refine import polish_prediction
                     from dexter_lm.hand.contact import HandObjectProximity
@@ -204,11 +202,11 @@ def run(args: argparse.Namespace) -> int:
                     # first of each group, polished after (as a one-sample run polishes)
                     proximity = HandObjectProximity(pieces)
                     best = keep_best(fitted, proximity, C)
-                    one = replace(fitted, grasps=Grasp(fitted.grasps.qpos[first]))
+                    one = fitted.grasps.qpos[first]
                     if contacts is None:
                         best = polish_prediction(best, proximity, refiner)
-                        one = polish_prediction(one, proximity, refiner)
-                    by_method["model + refine"] = (one.grasps.qpos, fitted.contacts[first])
+                        one, _ = refiner.polish(one, proximity)
+                    by_method["model + refine"] = (one, fitted.contacts[first])
                     by_method["model + refine + rank"] = (best.grasps.qpos, best.contacts)
                 else:
                     by_method["model + refine"] = (fitted.grasps.qpos, fitted.contacts)

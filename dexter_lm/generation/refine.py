@@ -40,6 +40,7 @@ better palm pose nearby, closing the fingers afresh at each one (geometry only, 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -448,18 +449,13 @@ class GraspRefiner:
         holds the steered links on their points (backing the palm out straight moved them
         5–37 mm off). What is still deep after that is backed out as without ``steer``.
         """
-        from dataclasses import replace
-
         from data_prep.synth.closing import close_fingers
-        from data_prep.synth.templates import TEMPLATES
 
-        templates = list(TEMPLATES.values())
-        closed = np.stack([t.close for t in templates])
         out = np.array(qpos, dtype=np.float64, copy=True)
         if steer is not None and len(steer) != len(out):
             raise ValueError(f"steer: {len(steer)} lists for {len(out)} grasps")
         for b, q in enumerate(out):
-            nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
+            nearest, every = _nearest_template(q)
             targets = [
                 (CONTACT_LINKS.index(link), np.asarray(p, np.float64))
                 for link, p in (steer[b] if steer is not None else ())
@@ -472,7 +468,6 @@ class GraspRefiner:
                 q = self._open_and_back_out(q, backed, proximity, nearest)
             else:
                 q = backed
-            every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
             out[b] = close_fingers(q, every, proximity)
         return out
 
@@ -497,11 +492,8 @@ class GraspRefiner:
         (63.2 % with every grasp polished): polishing inflates the score it ranks by, so
         ranking comes first (:func:`polish_prediction`).
         """
-        from dataclasses import replace
-
         from data_prep.synth.closing import close_fingers
         from data_prep.synth.placement import PALM_FACE
-        from data_prep.synth.templates import TEMPLATES
         from dexter_lm.generation.rank import grasp_scores
         from dexter_lm.grasp.rotation import quat_to_matrix
 
@@ -512,12 +504,9 @@ class GraspRefiner:
         moves = np.zeros(len(out), dtype=int)
         if cfg.polish_below <= 0 or cfg.polish_rounds < 1 or len(out) == 0:
             return out, moves
-        templates = list(TEMPLATES.values())
-        closed = np.stack([t.close for t in templates])
         scores = grasp_scores(out, proximity)
         for b in np.flatnonzero(scores < cfg.polish_below):
-            nearest = templates[int(np.argmin(np.abs(closed - out[b, 7:]).sum(1)))]
-            every = replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
+            nearest, every = _nearest_template(out[b])
             centre = out[b].copy()
             centre[7:] = nearest.open
             best, here = out[b], scores[b]
@@ -531,15 +520,15 @@ class GraspRefiner:
                     for a in range(3) for sign in (-1.0, 1.0) for kind in (0, 1)
                 ])  # fmt: skip
                 depth = -proximity.query(trials).distance.min(1)
-                step = None
-                for trial in trials[depth <= cfg.settle_penetration]:
-                    grasp = close_fingers(trial, every, proximity)
-                    score = grasp_scores(grasp, proximity)[0]
-                    if score > here:
-                        best, here, step = grasp, score, trial
-                if step is None:
+                clear = trials[depth <= cfg.settle_penetration]
+                if len(clear) == 0:
                     break
-                centre = step
+                grasps = np.stack([close_fingers(trial, every, proximity) for trial in clear])
+                got = grasp_scores(grasps, proximity)
+                top = int(np.argmax(got))
+                if got[top] <= here:
+                    break
+                best, here, centre = grasps[top], got[top], clear[top]
                 moves[b] += 1
             out[b] = best
         return out, moves
@@ -719,6 +708,24 @@ class GraspRefiner:
             else:
                 size = size / 2
         return q
+
+
+@functools.cache
+def _templates():
+    from data_prep.synth.templates import TEMPLATES
+
+    templates = list(TEMPLATES.values())
+    return templates, np.stack([t.close for t in templates])
+
+
+def _nearest_template(q: np.ndarray):
+    """The grasp-type template whose closed pose is nearest ``q``'s joints, and the same
+    template closing every finger (settle and polish close all five)."""
+    from dataclasses import replace
+
+    templates, closed = _templates()
+    nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
+    return nearest, replace(nearest, fingers=("ff", "mf", "rf", "lf", "th"))
 
 
 def _turned_about(R: torch.Tensor, t: torch.Tensor, turn: torch.Tensor, local: torch.Tensor):
