@@ -26,6 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="dataset folder to write")
     parser.add_argument("--unseen-objects", type=float, default=0.15, help="held-out fraction")
     parser.add_argument(
+        "--hold-out",
+        default="",
+        help="comma-separated source object ids to hold out instead of a seeded fraction "
+        "(e.g. the held_out_objects of an earlier build's info.json, to keep its test rows)",
+    )
+    parser.add_argument(
         "--unseen-grasp-types", default="", help='comma-separated, e.g. "Tip Pinch,Tripod"'
     )
     parser.add_argument("--val-fraction", type=float, default=0.05, help="seen_val fraction")
@@ -43,8 +49,10 @@ def run(args: argparse.Namespace) -> int:
 
     objects = None if str(args.objects).lower() in ("", "none") else Path(args.objects)
     types = tuple(t.strip() for t in args.unseen_grasp_types.split(",") if t.strip())
+    held = tuple(o.strip() for o in args.hold_out.split(",") if o.strip())
     cfg = BuildConfig(
         unseen_objects=args.unseen_objects,
+        held_out_objects=held,
         unseen_grasp_types=types,
         val_fraction=args.val_fraction,
         seed=args.seed,

@@ -182,6 +182,28 @@ def test_splits_are_deterministic_and_seeded():
         assign_splits(ids, types, keys, 1.5, (), 0.1, seed=0)
 
 
+def test_named_hold_out_keeps_the_test_rows_of_a_grown_dataset():
+    ids = [f"o{i % 20}" for i in range(400)]
+    types = [TYPES[i % 3] for i in range(400)]
+    keys = [f"g{i}" for i in range(400)]
+    a, held = assign_splits(ids, types, keys, 0.15, ("Tripod",), 0.1, seed=0)
+    # ten new objects: a seeded fraction would pick other objects, the named ones stay out
+    more = ids + [f"n{i % 10}" for i in range(200)]
+    more_types = types + [TYPES[i % 3] for i in range(200)]
+    more_keys = keys + [f"h{i}" for i in range(200)]
+    _, drifted = assign_splits(more, more_types, more_keys, 0.15, ("Tripod",), 0.1, seed=0)
+    assert drifted != held
+    b, kept = assign_splits(
+        more, more_types, more_keys, 0.15, ("Tripod",), 0.1, seed=0, held_out=sorted(held)
+    )
+    assert kept == held and b[:400] == a
+    assert not {o for o, s in zip(more[400:], b[400:]) if s.startswith("unseen_obj")}
+    with pytest.raises(ValueError, match="'o99' is not an object"):
+        assign_splits(ids, types, keys, held_out=["o99"])
+    with pytest.raises(ValueError, match="nothing would be left"):
+        assign_splits(ids, types, keys, held_out=sorted(set(ids)))
+
+
 def test_cli_build_and_rebuild(tmp_path):
     from data_prep import cli_build
 
@@ -190,6 +212,7 @@ def test_cli_build_and_rebuild(tmp_path):
         tables=[path], objects="none", out=tmp_path / "data", unseen_objects=0.2,
         unseen_grasp_types="Tripod", val_fraction=0.0, seed=0, layout="dexgys28",
         num_points=100, instructions=2, threshold=0.005, workers=1, no_progress=True,
+        hold_out="",
     )  # fmt: skip
     assert cli_build.run(args) == 0
     dd, _ = load_grasp_dataset(tmp_path / "data")

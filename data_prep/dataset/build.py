@@ -37,6 +37,7 @@ SOURCE_LEVEL = 0  # an instruction that came with the grasp (e.g. DexGYS guidanc
 class BuildConfig:
     unseen_objects: float = 0.15
     unseen_grasp_types: tuple[str, ...] = ()
+    held_out_objects: tuple[str, ...] = ()  # replaces the unseen_objects fraction when given
     val_fraction: float = 0.05
     seed: int = 0
     layout: str = "dexter29"
@@ -50,6 +51,7 @@ class BuildConfig:
     def __post_init__(self) -> None:
         get_layout(self.layout)
         self.unseen_grasp_types = tuple(self.unseen_grasp_types)
+        self.held_out_objects = tuple(self.held_out_objects)
         if self.num_points < 1:
             raise ValueError(f"num_points: must be >= 1, got {self.num_points}")
         if self.instructions_per_grasp < 1:
@@ -370,6 +372,7 @@ def build_dataset(
         cfg.unseen_grasp_types,
         cfg.val_fraction,
         cfg.seed,
+        cfg.held_out_objects,
     )
     by_split = {s: [r for r, k in zip(rows, split_of) if k == s] for s in SPLITS}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -406,7 +409,7 @@ def build_dataset(
             "contact_threshold_m": cfg.threshold,
             "seed": cfg.seed,
             "val_fraction": cfg.val_fraction,
-            "unseen_objects": cfg.unseen_objects,
+            "unseen_objects": None if cfg.held_out_objects else cfg.unseen_objects,
             "sources": dict(Counter(r["source"] for r in rows)),
             **cfg.extra,
         }

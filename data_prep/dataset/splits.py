@@ -51,8 +51,12 @@ def assign_splits(
     unseen_grasp_types: Sequence[str] = (),
     val_fraction: float = 0.05,
     seed: int = 0,
+    held_out: Sequence[str] = (),
 ) -> tuple[list[str], set[str]]:
-    """Split name per row, and the held-out objects. ``row_keys`` are unique row ids."""
+    """Split name per row, and the held-out objects. ``row_keys`` are unique row ids.
+
+    ``held_out`` names the source objects to hold out and then replaces the seeded
+    ``unseen_objects`` fraction: a dataset grown with new objects keeps its test rows."""
     if not 0 <= val_fraction < 1:
         raise ValueError(f"val_fraction: a fraction in [0, 1), got {val_fraction}")
     if not (len(object_ids) == len(grasp_types) == len(row_keys)):
@@ -65,7 +69,19 @@ def assign_splits(
             f"(have: {', '.join(sorted(types)) or 'none'})"
         )
     held_types = set(unseen_grasp_types)
-    held_objs = held_out_objects(object_ids, unseen_objects, seed)
+    if held_out:
+        present = set(object_ids)
+        missing = [o for o in held_out if o not in present]
+        if missing:
+            raise ValueError(
+                f"held_out: {missing[0]!r} is not an object of these grasps "
+                f"({len(present)} objects, e.g. {', '.join(sorted(present)[:3])})"
+            )
+        held_objs = set(held_out)
+        if held_objs == present:
+            raise ValueError("held_out: names every object; nothing would be left to train on")
+    else:
+        held_objs = held_out_objects(object_ids, unseen_objects, seed)
     out = []
     for oid, gt, key in zip(object_ids, grasp_types, row_keys):
         new_obj, new_type = oid in held_objs, gt in held_types
