@@ -5,7 +5,8 @@ types, both), four methods are judged with the same protocol and the same derive
 
 - ``model``: the DextER model (one sample per held-out row, its instruction);
 - ``w/o ER``: the same model trained without contact reasoning (actions only), if given;
-- ``retrieval``: the training grasp whose object cloud is closest (Chamfer of the clouds);
+- ``retrieval``: the training grasp whose object cloud is closest (Chamfer of the clouds),
+  also settled and polished on the row's object as the model's grasps are (``+ refine``);
 - ``dataset``: the held-out rows' own grasps (stages derived like everyone else's).
 
 Then steering (Steer-0 … Steer-5: the first k contacts of the reference grasp forced), robustness
@@ -165,15 +166,12 @@ def generate_for_rows(
             )
             if len(pred.grasps) > 1:
                 from dexter_lm.generation.rank import keep_best
-                from dexter_lm.generation.refine import polish_prediction
                 from dexter_lm.hand.contact import HandObjectProximity
 
                 if ("prox",) + key not in pieces_cache:
                     pieces_cache[("prox",) + key] = HandObjectProximity(pieces)
                 prox = pieces_cache[("prox",) + key]
-                pred = keep_best(pred, prox, len(pred.grasps))
-                if not steer:  # ranked on the settled scores, then the kept one polished
-                    pred = polish_prediction(pred, prox, refiner)
+                pred = keep_best(pred, prox, len(pred.grasps), None if steer else refiner)
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
         parse["sequences"] += pred.stats["sampled"]
@@ -187,11 +185,19 @@ def _cloud_chamfer(a: np.ndarray, b: np.ndarray) -> float:
     return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
-def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1) -> np.ndarray:
+def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1, refiner=None) -> np.ndarray:
     """Per row: a training grasp of the training object whose cloud is closest (same grasp
     type when that object has one). With ``candidates`` > 1, that many of its grasps are
     drawn and the best on the row's object by :func:`~dexter_lm.generation.rank.grasp_scores`
-    is kept (the baseline ranked as the model's samples are)."""
+    is kept (the baseline ranked as the model's samples are). With a
+    :class:`~dexter_lm.generation.refine.GraspRefiner`, the drawn grasps are settled on the
+    row's object before the ranking and the kept one is polished, as the model's refined
+    samples are (there is no cloud fit: a training grasp has no contacts on this object).
+    The same ``seed`` draws the same grasps with or without ``refiner``."""
+    from dexter_lm.generation.rank import grasp_scores
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+    from dexter_lm.hand.contact import HandObjectProximity
+
     rng = np.random.default_rng(seed)
     proximities: dict = {}
     by_obj: dict[str, list[int]] = {}
@@ -207,19 +213,24 @@ def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1) -> np.nd
         nearest = min(sub, key=lambda o: _cloud_chamfer(q, sub[o]))
         cands = [i for i in by_obj[nearest] if type_col[i] == r["grasp_type"]] or by_obj[nearest]
         if candidates == 1:
-            out.append(np.asarray(grasp_col[int(rng.choice(cands))]))
+            pick = [int(rng.choice(cands))]
+        else:
+            pick = rng.choice(cands, size=min(candidates, len(cands)), replace=False)
+        qs = np.stack([np.asarray(grasp_col[int(i)], np.float64) for i in pick])
+        if candidates == 1 and refiner is None:
+            out.append(qs[0])
             continue
-        from dexter_lm.generation.rank import grasp_scores
-        from dexter_lm.geometry.convex_obj import load_convex_pieces
-        from dexter_lm.hand.contact import HandObjectProximity
-
         obj = objects[r["object_id"]]
         key = (obj.mesh_path, obj.scale)
         if key not in proximities:
             proximities[key] = HandObjectProximity(load_convex_pieces(obj.mesh_path, obj.scale))
-        pick = rng.choice(cands, size=min(candidates, len(cands)), replace=False)
-        qs = np.stack([np.asarray(grasp_col[int(i)]) for i in pick])
-        out.append(qs[int(np.argmax(grasp_scores(qs, proximities[key])))])
+        prox = proximities[key]
+        if refiner is not None:
+            qs = refiner.settle(qs, prox)
+        best = qs[int(np.argmax(grasp_scores(qs, prox)))] if len(qs) > 1 else qs[0]
+        if refiner is not None:
+            best = refiner.polish(best[None], prox)[0][0]
+        out.append(best)
     return np.asarray(out)
 
 
@@ -345,6 +356,14 @@ def run_results(
         if candidates > 1:
             ranked = retrieval(rows, splits["train"], objects, seed, candidates=candidates)
             methods["retrieval + rank"] = (ranked, None)
+        if refiner is not None:
+            q = retrieval(rows, splits["train"], objects, seed, refiner=refiner)
+            methods["retrieval + refine"] = (q, None)
+            if candidates > 1:
+                q = retrieval(
+                    rows, splits["train"], objects, seed, candidates=candidates, refiner=refiner
+                )
+                methods["retrieval + refine + rank"] = (q, None)
         methods["dataset"] = (ref.grasps.qpos, None)
         for name, (qpos, parse) in methods.items():
             table = _table(rows, qpos, objects, name)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -61,13 +62,33 @@ def test_recipe_train_demo(tmp_path, capsys):
     for split in results["methods"].values():
         assert set(split) == {"model", "w/o ER", "retrieval", "dataset", "model + refine",
                               "w/o ER + refine", "model + refine + rank",
-                              "w/o ER + refine + rank", "retrieval + rank"}  # fmt: skip
+                              "w/o ER + refine + rank", "retrieval + rank",
+                              "retrieval + refine", "retrieval + refine + rank"}  # fmt: skip
         assert split["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)  # its own reference
         # a parse rate counts every sampled sequence, the unranked candidates included
         assert split["model + refine + rank"]["parse_rate"] == 1.0
     assert "steer_0" in results["steering"] and "partial_noisy" in results["robustness"]
     assert "steer_1+refine" in results["steering"] and "full+refine" in results["robustness"]
     assert "**Steering**" in (res / "results.md").read_text()
+
+    # refined retrieval settles the very grasps plain retrieval draws, on the row's object
+    from data_prep.dataset import load_grasp_dataset
+    from dexter_lm.generation.refine import GraspRefiner
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+    from dexter_lm.hand.contact import HandObjectProximity
+    from eval.experiments import retrieval
+
+    splits, objects = load_grasp_dataset(data / "dataset")
+    rows = [splits["unseen_obj"][i] for i in range(2)]
+    raw = retrieval(rows, splits["train"], objects, seed=0)
+    settled = retrieval(rows, splits["train"], objects, seed=0, refiner=GraspRefiner())
+    assert settled.shape == raw.shape and not np.allclose(settled, raw)
+    assert np.linalg.norm(settled[:, :3] - raw[:, :3], axis=1).max() < 0.05
+    for r, q_raw, q_set in zip(rows, raw, settled):
+        obj = objects[r["object_id"]]
+        prox = HandObjectProximity(load_convex_pieces(obj.mesh_path, obj.scale))
+        deep = prox.query(np.stack([q_raw, q_set])).max_penetration
+        assert deep[1] <= max(deep[0], 0.003)
 
 
 def test_partial_clouds_see_part_of_the_object():

@@ -195,16 +195,15 @@ def run(args: argparse.Namespace) -> int:
                 )  # fmt: skip
                 if C > 1:
                     from dexter_lm.generation.rank import keep_best
-                    from dexter_lm.generation.refine import polish_prediction
                     from dexter_lm.hand.contact import HandObjectProximity
 
                     # ranked on the settled scores; the kept grasps, and the one-sample row's
                     # first of each group, polished after (as a one-sample run polishes)
                     proximity = HandObjectProximity(pieces)
-                    best = keep_best(fitted, proximity, C)
+                    unsteered = contacts is None
+                    best = keep_best(fitted, proximity, C, refiner if unsteered else None)
                     one = fitted.grasps.qpos[first]
-                    if contacts is None:
-                        best = polish_prediction(best, proximity, refiner)
+                    if unsteered:
                         one, _ = refiner.polish(one, proximity)
                     by_method["model + refine"] = (one, fitted.contacts[first])
                     by_method["model + refine + rank"] = (best.grasps.qpos, best.contacts)

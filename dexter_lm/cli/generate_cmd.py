@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("no sampled sequence parsed into a grasp (try without --unconstrained)")
     refine_seconds = None
     if args.refine:
-        from dexter_lm.generation.refine import refine_prediction
+        from dexter_lm.generation.refine import GraspRefiner, refine_prediction
 
         t1 = time.perf_counter()
         from dexter_lm.geometry.convex_obj import load_convex_pieces
@@ -246,11 +246,8 @@ def run(args: argparse.Namespace) -> int:
                     raw_grasps=Grasp(pred.raw_grasps.qpos[keep]),
                 )  # fmt: skip
             proximity = HandObjectProximity(pieces)
-            pred = keep_best(pred, proximity, args.candidates)
-            if not args.contact:
-                from dexter_lm.generation.refine import polish_prediction
-
-                pred = polish_prediction(pred, proximity)
+            polish = None if args.contact else GraspRefiner()
+            pred = keep_best(pred, proximity, args.candidates, polish_with=polish)
             n = len(pred.grasps)
         refine_seconds = time.perf_counter() - t1
     table = GraspTable(

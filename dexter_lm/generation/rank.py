@@ -40,10 +40,14 @@ def grasp_scores(qpos: np.ndarray, proximity, max_penetration: float | None = No
     return scores - too_deep
 
 
-def keep_best(pred, proximity, candidates: int):
+def keep_best(pred, proximity, candidates: int, polish_with=None):
     """A :class:`~dexter_lm.generation.predict.GraspPrediction` of K·``candidates`` grasps,
     sampled in groups of ``candidates`` consecutive ones per wanted grasp → the best of each
-    group by :func:`grasp_scores` (K grasps). ``stats["rank"]`` keeps every score."""
+    group by :func:`grasp_scores` (K grasps). ``stats["rank"]`` keeps every score.
+
+    ``polish_with`` (a :class:`~dexter_lm.generation.refine.GraspRefiner`) polishes the kept
+    grasps after the ranking, which reads the settled grasps' own scores; leave it out for
+    steered grasps, which are not polished."""
     n = len(pred.grasps)
     if candidates < 1 or n % candidates:
         raise ValueError(f"candidates: {n} grasps do not split into groups of {candidates}")
@@ -54,7 +58,7 @@ def keep_best(pred, proximity, candidates: int):
     stats["rank"] = {"candidates": candidates, "scores": scores.round(5).tolist(), "kept": pick}
     from dexter_lm.grasp.grasp import Grasp
 
-    return replace(
+    kept = replace(
         pred,
         grasps=Grasp(pred.grasps.qpos[best]),
         actions=pred.actions[best],
@@ -63,3 +67,8 @@ def keep_best(pred, proximity, candidates: int):
         raw_grasps=None if pred.raw_grasps is None else Grasp(pred.raw_grasps.qpos[best]),
         stats=stats,
     )
+    if polish_with is None:
+        return kept
+    from dexter_lm.generation.refine import polish_prediction
+
+    return polish_prediction(kept, proximity, polish_with)
