@@ -34,6 +34,7 @@ class SynthStep:
 @dataclass
 class BuildStep:
     unseen_objects: float = 0.15
+    hold_out: str = ""  # comma-separated object ids; replaces unseen_objects when given
     unseen_grasp_types: str = "Tripod,Power Disk"
     val_fraction: float = 0.05
     instructions: int = 2
@@ -111,6 +112,7 @@ def run_recipe(recipe: Recipe, out: str | Path) -> dict:
     _call("data_prep.cli_build", ["--tables", str(out / "synth" / "grasps.parquet"),
                                   "--objects", str(out / "objects"), "--out", str(out / "dataset"),
                                   "--unseen-objects", str(b.unseen_objects),
+                                  "--hold-out", b.hold_out,
                                   "--unseen-grasp-types", b.unseen_grasp_types,
                                   "--val-fraction", str(b.val_fraction),
                                   "--instructions", str(b.instructions),
