@@ -38,6 +38,16 @@ def held_out_objects(object_ids: Sequence[str], fraction: float, seed: int) -> s
     return {ids[i] for i in order[:k]}
 
 
+def _require_known(arg: str, wanted: Sequence[str], have: set[str], kind: str) -> None:
+    unknown = [w for w in wanted if w not in have]
+    if unknown:
+        shown = ", ".join(sorted(have)[:20]) + (", …" if len(have) > 20 else "")
+        raise ValueError(
+            f"{arg}: {unknown[0]!r} is not {kind} of these grasps "
+            f"(have {len(have)}: {shown or 'none'})"
+        )
+
+
 def _row_unit(key: str, seed: int) -> float:
     """A uniform number in [0, 1) fixed by the row's key and the seed (order-independent)."""
     return np.random.default_rng([seed, 11, zlib.crc32(key.encode())]).random()
@@ -62,21 +72,11 @@ def assign_splits(
     if not (len(object_ids) == len(grasp_types) == len(row_keys)):
         raise ValueError("object_ids, grasp_types and row_keys: must have the same length")
     types = {str(t) for t in grasp_types if t is not None}
-    unknown = [t for t in unseen_grasp_types if t not in types]
-    if unknown:
-        raise ValueError(
-            f"unseen_grasp_types: {unknown[0]!r} is not a grasp type of these grasps "
-            f"(have: {', '.join(sorted(types)) or 'none'})"
-        )
+    _require_known("unseen_grasp_types", unseen_grasp_types, types, "a grasp type")
     held_types = set(unseen_grasp_types)
     if held_out:
         present = set(object_ids)
-        missing = [o for o in held_out if o not in present]
-        if missing:
-            raise ValueError(
-                f"held_out: {missing[0]!r} is not an object of these grasps "
-                f"({len(present)} objects, e.g. {', '.join(sorted(present)[:3])})"
-            )
+        _require_known("held_out", held_out, present, "an object")
         held_objs = set(held_out)
         if held_objs == present:
             raise ValueError("held_out: names every object; nothing would be left to train on")
