@@ -24,8 +24,8 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
      --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
      own), plots, renders of the best and worst of them.
 
-No network, no data set needed. About 3-4 minutes on 2 cores (3 min 26 s in the last run);
---candidates 4 about 10 minutes (10 min 13 s).
+No network, no data set needed. About 3-4 minutes on 2 cores (3 min 50 s in the last run);
+--candidates 4 about 10-11 minutes (10 min 39 s).
 
 Example:
   dexter demo --out demo_report

@@ -223,10 +223,11 @@ def run(args: argparse.Namespace) -> int:
         from dexter_lm.geometry.convex_obj import load_convex_pieces
 
         pieces = load_convex_pieces(collide, args.scale) if collide else None
+        refiner = GraspRefiner()  # one for refining and polishing: it builds the hand model
         # with candidates, the ranking reads the settled grasps' own scores: polish after it
         pred = refine_prediction(
             pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed,
-            polish=args.candidates == 1,
+            refiner=refiner, polish=args.candidates == 1,
         )  # fmt: skip
         if args.candidates > 1:
             from dataclasses import replace
@@ -246,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
                     raw_grasps=Grasp(pred.raw_grasps.qpos[keep]),
                 )  # fmt: skip
             proximity = HandObjectProximity(pieces)
-            polish = None if args.contact else GraspRefiner()
+            polish = None if args.contact else refiner
             pred = keep_best(pred, proximity, args.candidates, polish_with=polish)
             n = len(pred.grasps)
         refine_seconds = time.perf_counter() - t1
