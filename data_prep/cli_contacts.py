@@ -7,6 +7,8 @@ import json
 import os
 from pathlib import Path
 
+from dexter_lm.io.atomic import atomic_path
+
 DESCRIPTION = """Annotate per-link contact points (object frame) of every grasp in a grasp table.
 
 A hand link is in contact when the signed distance between its collision geom and the
@@ -68,10 +70,7 @@ def _relative(path: str, folder: Path) -> str:
 
 def write_points_jsonl(path: Path, grasp_ids: list[str], results: list) -> Path:
     """One line per grasp: its id and ``{link: [[x, y, z], …]}`` (atomically written)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
         for gid, r in zip(grasp_ids, results):
             f.write(json.dumps({"grasp_id": gid, "contacts": r.to_figure5()}) + "\n")
-    os.replace(tmp, path)
     return path

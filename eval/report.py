@@ -26,12 +26,12 @@ held in all six and penetration within the cap. ``any_of_six_rate`` is DextER's 
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
+from dexter_lm.io.atomic import atomic_write_bytes, atomic_write_text
 from eval.runner import nan_safe_mean
 
 SCHEMA = "dexter_lm.eval_info/1"
@@ -164,12 +164,10 @@ def build_info(
 
 
 def _atomic_write(path: Path, data: bytes | str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     if isinstance(data, str):
-        tmp.write_text(data)
+        atomic_write_text(path, data)
     else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
+        atomic_write_bytes(path, data)
 
 
 def markdown_summary(info: dict) -> str:

@@ -29,6 +29,7 @@ from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.grasp.table import GraspTable, read_grasp_table
 from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.io.atomic import atomic_write_text
 
 SOURCE_LEVEL = 0  # an instruction that came with the grasp (e.g. DexGYS guidance)
 
@@ -301,7 +302,7 @@ def _fit_tokenizer(rows: list[dict], clouds: dict[str, ObjectCloud], layout: str
 
 def _write_json(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _object_rows(clouds: dict[str, ObjectCloud]) -> dict[str, list]:

@@ -6,6 +6,7 @@ from collections import Counter
 from pathlib import Path
 
 from data_prep.dataset.splits import SPLITS
+from dexter_lm.io.atomic import atomic_write_text
 
 
 def _table(header: list[str], rows: list[list]) -> list[str]:
@@ -97,5 +98,5 @@ def write_card(path: Path, info: dict, stats: dict, by_split: dict[str, list[dic
             lines += _table(["axis", "min", "max", "min centred", "max centred"], rows)
     else:
         lines.append("The train split is empty: no statistics.")
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path

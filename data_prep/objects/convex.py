@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -30,6 +28,7 @@ import trimesh
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces as _load_piece_arrays
 from dexter_lm.geometry.convex_obj import save_convex_pieces
+from dexter_lm.io.atomic import atomic_path
 
 _CACHE_FORMAT = 1
 Piece = tuple[np.ndarray, np.ndarray]  # vertices (V, 3) float64, faces (F, 3) int64
@@ -179,16 +178,9 @@ def convex_pieces(
         except ValueError:
             pass  # a corrupt cache entry is recomputed and replaced
     pieces = decompose(mesh, params, convex)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # unique temporary name: two workers may decompose the same mesh at once
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".part.obj")
-    os.close(fd)
-    try:
+    # a unique temporary name: two workers may decompose the same mesh at once
+    with atomic_path(path, suffix=".part.obj") as tmp:
         save_convex_pieces(tmp, pieces)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return _load_piece_arrays(path)
 
 

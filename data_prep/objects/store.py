@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +28,7 @@ import numpy as np
 import trimesh
 
 from data_prep.objects.convex import load_convex_pieces, write_convex_obj
+from dexter_lm.io.atomic import atomic_write_bytes
 
 FORMAT_VERSION = 1
 INDEX_NAME = "objects.jsonl"
@@ -69,16 +68,6 @@ class ObjectRecord:
         }
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _mesh_obj_text(mesh: trimesh.Trimesh, face_parts: np.ndarray | None, names: list[str]) -> str:
@@ -115,7 +104,7 @@ def write_object(obj_dir: str | Path, record: ObjectRecord) -> Path:
     obj_dir = Path(obj_dir)
     obj_dir.mkdir(parents=True, exist_ok=True)
     text = _mesh_obj_text(record.mesh, record.face_parts, record.part_names)
-    _atomic_write_bytes(obj_dir / "mesh.obj", text.encode())
+    atomic_write_bytes(obj_dir / "mesh.obj", text.encode())
     pieces = [(np.asarray(m.vertices), np.asarray(m.faces)) for m in record.convex]
     write_convex_obj(obj_dir / "convex.obj", pieces)
     buf = io.BytesIO()
@@ -125,9 +114,9 @@ def write_object(obj_dir: str | Path, record: ObjectRecord) -> Path:
         normals=np.asarray(record.normals, dtype=np.float32),
         parts=np.asarray(record.parts, dtype=np.int16),
     )
-    _atomic_write_bytes(obj_dir / "points.npz", buf.getvalue())
+    atomic_write_bytes(obj_dir / "points.npz", buf.getvalue())
     meta = json.dumps(record.meta(), indent=2, sort_keys=True) + "\n"
-    _atomic_write_bytes(obj_dir / "meta.json", meta.encode())
+    atomic_write_bytes(obj_dir / "meta.json", meta.encode())
     return obj_dir
 
 
@@ -210,7 +199,7 @@ class ObjectStore:
             for m in self.metas()
         ]
         path = self.root / INDEX_NAME
-        _atomic_write_bytes(path, ("\n".join(lines) + "\n" if lines else "").encode())
+        atomic_write_bytes(path, ("\n".join(lines) + "\n" if lines else "").encode())
         return path
 
     def index(self) -> list[dict[str, Any]]:

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import os
 import time
 import zlib
 from dataclasses import dataclass
@@ -25,6 +24,7 @@ from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject
 from data_prep.synth.templates import TEMPLATES, get_template
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
+from dexter_lm.io.atomic import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -84,9 +84,7 @@ def _synthesizer(object_dir: str) -> Synthesizer:
 
 
 def _atomic_json(path: Path, payload: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(payload, indent=1))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(payload, indent=1))
 
 
 def run_unit(unit: Unit, out_dir: str) -> dict:

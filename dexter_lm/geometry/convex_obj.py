@@ -6,10 +6,11 @@ The on-disk format is DexGraspNet's ``coacd/decomposed.obj``: one OBJ whose conv
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
+
+from dexter_lm.io.atomic import atomic_write_text
 
 
 def load_convex_pieces(path: str | Path, scale: float = 1.0) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -66,6 +67,4 @@ def save_convex_pieces(path: str | Path, pieces: list[tuple[np.ndarray, np.ndarr
         lines.extend(f"v {x:.8g} {y:.8g} {z:.8g}" for x, y, z in v)
         lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in f)
         offset += len(v)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
+    atomic_write_text(path, "\n".join(lines) + "\n")

@@ -34,6 +34,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from dexter_lm.grasp.grasp import POSE_DIM, Grasp
+from dexter_lm.io.atomic import atomic_path
 
 TABLE_VERSION = "1"
 
@@ -166,9 +167,8 @@ def write_grasp_table(path: str | Path, table: GraspTable) -> Path:
     if table.extra:
         meta[b"dexter_lm.extra"] = json.dumps(table.extra).encode()
     arrow = pa.table(columns, schema=SCHEMA.with_metadata(meta))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    pq.write_table(arrow, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(arrow, tmp)
     return path
 
 

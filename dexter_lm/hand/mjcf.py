@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dexter_lm.hand.names import JOINTS
+from dexter_lm.io.atomic import atomic_write_text
 
 
 @dataclass(frozen=True)
@@ -185,8 +186,5 @@ def hand_xml_path(options: HandModelOptions = HandModelOptions()) -> Path:
     key = hashlib.sha1(text.encode()).hexdigest()[:12]
     path = cache_dir() / "hand" / f"shadow_hand_{key}.xml"
     if not path.is_file():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return path

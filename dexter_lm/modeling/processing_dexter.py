@@ -18,8 +18,6 @@ The action layout must start with the translation ``tx, ty, tz`` (all spec layou
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dexter_lm.io.atomic import atomic_write_json
 from dexter_lm.tokenizer.grasp_tokenizer import Contact, DecodedGrasp, GraspTokenizer
 from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
 from dexter_lm.tokenizer.text_tokenizer import build_answer, build_prompt, load_text_tokenizer
@@ -49,19 +48,6 @@ class GrammarIds:
     links: tuple[int, ...]  # spec.links order
     pos_bins: tuple[int, ...]
     action_bins: tuple[int, ...]
-
-
-def _atomic_write_json(path: Path, data: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(data, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def check_points(points: Any, name: str = "points") -> np.ndarray:
@@ -311,7 +297,7 @@ class DexterProcessor:
         d.mkdir(parents=True, exist_ok=True)
         self.tokenizer.save_pretrained(str(d))
         self.grasp_tokenizer.save_pretrained(d)
-        _atomic_write_json(d / CONFIG_NAME, self.to_dict())
+        atomic_write_json(d / CONFIG_NAME, self.to_dict())
         return d
 
     @classmethod

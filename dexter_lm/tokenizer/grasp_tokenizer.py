@@ -21,9 +21,7 @@ The statistics travel with the model (``grasp_tokenizer.json`` in the checkpoint
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -32,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
 
 FILENAME = "grasp_tokenizer.json"
@@ -57,18 +56,6 @@ def _finite_array(name: str, value: Any, ndim: int, width: int | None = None) ->
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise ValueError(f"{name}: non-finite value {arr[idx]} at index {idx}")
     return arr
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
@@ -155,7 +142,7 @@ class NormalizationStats:
         )
 
     def save(self, path: str | Path) -> None:
-        _atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")
+        atomic_write_text(Path(path), json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> NormalizationStats:
@@ -532,7 +519,7 @@ class GraspTokenizer:
     def save_pretrained(self, directory: str | Path) -> Path:
         """Write ``<directory>/grasp_tokenizer.json`` atomically; returns its path."""
         path = Path(directory) / FILENAME
-        _atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
+        atomic_write_text(path, json.dumps(self.to_dict(), indent=2) + "\n")
         return path
 
     @classmethod

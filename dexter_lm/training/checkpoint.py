@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from dexter_lm.io.atomic import atomic_write_json
+
 CHECKPOINTS = "checkpoints"
 LAST = "last"
 MODEL_DIR = "pretrained_model"
@@ -84,9 +86,7 @@ def last_checkpoint(run_dir: str | Path) -> Path | None:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_json(path, data)
 
 
 def read_training_state(ckpt: Path) -> dict[str, Any]:

@@ -27,6 +27,7 @@ from transformers import (
     get_linear_schedule_with_warmup,
 )
 
+from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration, enable_checkpointing
 from dexter_lm.modeling.processing_dexter import DexterProcessor
 from dexter_lm.training import checkpoint as ckpt
@@ -54,9 +55,7 @@ def _truncate_log(path: Path, step: int) -> None:
     for line in path.read_text(encoding="utf-8").splitlines():
         if line.strip() and json.loads(line)["step"] <= step:
             keep.append(line)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(x + "\n" for x in keep), encoding="utf-8")
-    tmp.replace(path)
+    atomic_write_text(path, "".join(x + "\n" for x in keep))
 
 
 def read_log(run_dir: str | Path) -> list[dict[str, Any]]:
