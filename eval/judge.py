@@ -2,8 +2,14 @@
 
 This is the single success test: the runner, the Python API and the data engine all call
 :func:`judge_grasp`. It never raises for a bad grasp; every failure is a verdict with a reason
-(``non_finite``, ``bad_shape``, ``penetration``, ``self_penetration``, ``dropped``,
-``unstable``, ``timeout``, ``error``).
+(``non_finite``, ``bad_shape``, ``joint_limits``, ``penetration``, ``self_penetration``,
+``dropped``, ``unstable``, ``timeout``, ``error``; the runner adds ``worker_lost``).
+
+Joints past their limits: the simulator clamps them, so it judges the nearest pose the hand can
+take. The verdict records the largest excess (``joint_limit_excess``, radians, over the grasp and
+its stages) whenever it passes :data:`JOINT_LIMIT_SLACK`, and a grasp more than
+``ProtocolConfig.joint_limit_cap`` past a limit is refused (``joint_limits``) rather than
+judged as another grasp.
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dexter_lm.grasp.grasp import POSE_DIM
+from dexter_lm.hand.names import JOINTS
 from eval.derive import DeriveRule, derive_stages, unit_quat
 from eval.metrics import GraspContext, grasp_metrics
 from eval.protocols import ProtocolConfig, SimTimeout, SimUnstable, run_protocol
@@ -54,6 +61,21 @@ def _pose(name: str, value) -> np.ndarray:
     return arr
 
 
+# radians past a limit that are float noise of an optimiser, as in
+# :func:`dexter_lm.grasp.grasp.check_joint_limits`: not worth reporting
+JOINT_LIMIT_SLACK = 0.02
+
+
+def joint_limit_excess(
+    poses: list[np.ndarray], lower: np.ndarray, upper: np.ndarray
+) -> tuple[float, str]:
+    """Largest distance (radians, >= 0) of any joint of ``poses`` past its limit, and which."""
+    joints = np.stack([p[POSE_DIM - len(lower) :] for p in poses])
+    excess = np.maximum(lower - joints, joints - upper).max(axis=0)
+    k = int(np.argmax(excess))
+    return max(float(excess[k]), 0.0), JOINTS[k]
+
+
 class _Reject(Exception):
     def __init__(self, reason: str, message: str) -> None:
         super().__init__(message)
@@ -89,6 +111,16 @@ def judge_grasp(
         if lower is None or upper is None:
             lower = prox.model.jnt_range[1:, 0]
             upper = prox.model.jnt_range[1:, 1]
+        given = [p for p in (grasp, pre, squeeze) if p is not None]
+        excess, joint = joint_limit_excess(given, lower, upper)
+        if excess > JOINT_LIMIT_SLACK:
+            out["joint_limit_excess"] = excess
+        if excess > config.joint_limit_cap:
+            raise _Reject(
+                "joint_limits",
+                f"{joint} is {excess:.3f} rad past its limit (cap {config.joint_limit_cap:.3f} "
+                f"rad): the simulator would clamp it and judge another pose",
+            )
         out["derived_stages"] = pre is None or squeeze is None
         if out["derived_stages"]:
             d_pre, d_sq = derive_stages(grasp, prox, lower, upper, rule)

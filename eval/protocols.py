@@ -14,8 +14,9 @@ deterministic, so this equals re-running the approach six times, at a sixth of t
   ``all 6`` and ``at least 1 of 6`` (DextER's DexGYS port counts the latter). Penetration is not
   a pre-check here but a separate flag, ``penetration_ok``.
 
-Thresholds are measured against the object's initial pose (the origin), so a squeeze that
-knocks the object away fails as it should.
+Thresholds are measured against the object's initial pose, so a squeeze that knocks the
+object away fails as it should; the translation is that of the object's centre of mass (see
+:meth:`GraspScene.object_motion`), so a verdict never depends on where the mesh's origin is.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import mujoco
 import numpy as np
 
 from eval.derive import unit_quat
-from eval.scene import GraspScene, rotation_angle_deg
+from eval.scene import GraspScene
 
 DIRECTIONS = ("+x", "-x", "+y", "-y", "+z", "-z")
 DIRECTION_VECTORS = {
@@ -57,6 +58,11 @@ class ProtocolConfig:
     max_translation: float = 0.05
     max_rotation_deg: float = 15.0
     penetration_cap: float = 0.01  # hand–object and hand–hand, metres
+    # radians past a joint limit beyond which a grasp is refused (``joint_limits``) instead of
+    # simulated: the simulator clamps joints to their limits, so it would judge another pose.
+    # A little past a limit is an optimiser's slack or another hand model's limits (the verdict
+    # then records how far, ``joint_limit_excess``); 45 degrees past is a different grasp.
+    joint_limit_cap: float = float(np.pi / 4)
     stop_at_first_failure: bool | None = None  # None: force stops, gravity runs all six
     timeout_s: float = 60.0  # wall clock per grasp: an unstable simulation never hangs a run
 
@@ -64,7 +70,7 @@ class ProtocolConfig:
         if self.name not in PROTOCOLS:
             raise ValueError(f"protocol: must be one of {PROTOCOLS}, got {self.name!r}")
         for field_name in ("approach_time", "hold_time", "max_translation", "max_rotation_deg",
-                           "penetration_cap", "timeout_s"):  # fmt: skip
+                           "penetration_cap", "joint_limit_cap", "timeout_s"):  # fmt: skip
             value = getattr(self, field_name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{field_name}: must be positive and finite, got {value}")
@@ -114,7 +120,8 @@ def run_protocol(
     squeeze: np.ndarray,
     config: ProtocolConfig,
 ) -> dict:
-    """Simulate one grasp; returns ``{"directions": [...], "n_steps", "approach_pose"}``.
+    """Simulate one grasp; returns ``{"directions": [...], "n_steps", "approach_pose",
+    "approach_motion"}`` (the object's pose and its (translation, rotation) after the approach).
 
     Each direction entry: ``{"direction", "translation", "rotation_deg", "held"}``; directions
     skipped after an early stop are absent. Raises :class:`SimTimeout` / :class:`SimUnstable`.
@@ -127,6 +134,7 @@ def run_protocol(
     _interpolate(scene, pregrasp, grasp, n_approach, clock)
     _interpolate(scene, grasp, squeeze, n_approach, clock)
     approach_pose = scene.object_pose()
+    approach_motion = scene.object_motion()
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.empty(mujoco.mj_stateSize(m, spec))
     mujoco.mj_getState(m, d, state, spec)
@@ -142,9 +150,7 @@ def run_protocol(
             else:
                 m.opt.gravity[:] = config.gravity * vec
             clock.step(m, d, n_hold)
-            pose = scene.object_pose()
-            translation = float(np.linalg.norm(pose[:3]))
-            rotation = rotation_angle_deg(pose[3:])
+            translation, rotation = scene.object_motion()
             held = translation < config.max_translation and rotation < config.max_rotation_deg
             results.append(
                 {
@@ -159,4 +165,5 @@ def run_protocol(
     finally:
         m.opt.gravity[:] = 0.0
         d.xfrc_applied[:] = 0.0
-    return {"directions": results, "n_steps": clock.steps, "approach_pose": approach_pose}
+    return {"directions": results, "n_steps": clock.steps, "approach_pose": approach_pose,
+            "approach_motion": approach_motion}  # fmt: skip

@@ -9,6 +9,8 @@
       "aggregate": {"n", "n_success", "success_rate" (fraction in [0, 1]),
                     "all_six_rate", "any_of_six_rate" (gravity), "penetration_ok_rate",
                     "derived_stages_rate", "reasons": {reason: count}, "time_s_mean",
+                    "joints_past_limits" (count judged with a joint past its limit, clamped
+                    by the simulator), "joint_limit_excess_max" (radians),
                     <every enabled per-grasp metric: NaN-safe mean>,
                     <every enabled set metric: mean over objects>},
       "per_object": {object_id: {same keys as aggregate, "set_metrics": {...}}},
@@ -59,6 +61,10 @@ def summarize_records(records: list[dict]) -> dict:
     out["penetration_ok_rate"] = _rate(records, "penetration_ok")
     out["derived_stages_rate"] = _rate(records, "derived_stages")
     out["reasons"] = dict(Counter(r.get("reason") or "success" for r in records))
+    # judged although a joint was past its limit (the simulator clamps it): say how many
+    past = [r["joint_limit_excess"] for r in records if r.get("joint_limit_excess")]
+    out["joints_past_limits"] = len(past)
+    out["joint_limit_excess_max"] = max(past) if past else None
     out["time_s_mean"] = nan_safe_mean(r.get("time_s") for r in records)
     keys = sorted({k for r in records for k in (r.get("metrics") or {})})
     for k in keys:
@@ -193,6 +199,16 @@ def markdown_summary(info: dict) -> str:
         lines.append(f"| {name} | " + " | ".join(fmt(summary.get(c)) for c in cols) + " |")
     lines += ["", "Failure reasons: " + ", ".join(
         f"{k} {v}" for k, v in sorted(info["aggregate"]["reasons"].items()))]  # fmt: skip
+    agg = info["aggregate"]
+    if agg.get("joints_past_limits"):
+        lines += ["", f"Warning: {agg['joints_past_limits']} grasp(s) have joints past the "
+                  f"hand's limits (up to {agg['joint_limit_excess_max']:.3f} rad); the simulator "
+                  "clamps them, so those verdicts are of the nearest pose the hand can take "
+                  "(grasps too far past are refused: reason joint_limits)."]  # fmt: skip
+    lost = agg["reasons"].get("worker_lost", 0)
+    if lost:
+        lines += ["", f"Warning: {lost} grasp(s) lost their worker process twice and were not "
+                  "judged; rerun the same command to judge them."]  # fmt: skip
     set_keys = info.get("set_metric_keys", [])
     if set_keys:
         lines += ["", "Set metrics (mean over objects): " + ", ".join(

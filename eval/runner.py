@@ -7,14 +7,18 @@
   what was judged has changed (pose, stages, object, scale, protocol or derive rule, kept as
   each record's ``input_key``): a changed grasp under an old id is judged again;
 - verdicts do not depend on the number of workers: every grasp starts from a full reset of its
-  scene, and nothing is shared between grasps.
+  scene, and nothing is shared between grasps;
+- a worker that dies (killed, out of memory, a crash in native code) or hangs past the
+  per-task limit loses nothing: its chunk is judged again on a fresh worker, and if that one
+  dies too, the chunk's grasps get failed verdicts with reason ``worker_lost`` (or
+  ``timeout``) and the run goes on. Those verdicts are reported but not stored as judged,
+  so rerunning the same command tries them again (see :mod:`dexter_lm.parallel`).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
 from collections import OrderedDict
 from collections.abc import Iterable
@@ -25,6 +29,7 @@ from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.table import GraspTable
+from dexter_lm.parallel import TaskFailed, run_tasks
 from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
 from eval.protocols import ProtocolConfig
@@ -32,6 +37,12 @@ from eval.scene import GraspScene, SimOptions
 
 CHUNK = 4  # grasps per task: small enough to balance two workers, large enough to amortise IPC
 MAX_SCENES = 4  # compiled scenes kept per worker
+# Bump when what a verdict measures changes (not only its inputs): stored verdicts of an older
+# version are judged again on resume instead of being mixed with new ones.
+VERDICT_VERSION = 2  # 2: object motion measured at its centre of mass; joint-limit check
+# Seconds a worker may spend on a chunk beyond its grasps' own simulation limits (compiling
+# the scene, deriving stages, metrics) before it is taken for hung and killed.
+CHUNK_SLACK_S = 120.0
 
 
 def items_from_table(table: GraspTable) -> list[EvalItem]:
@@ -147,6 +158,20 @@ def _run_chunk(chunk: list[EvalItem]) -> list[dict]:
     return _WORKER.run(chunk)
 
 
+def _lost_verdict(item: EvalItem, config: ProtocolConfig, failed: TaskFailed) -> dict:
+    return {
+        "grasp_id": item.grasp_id,
+        "object_id": item.object_id,
+        "scale": float(item.scale),
+        "grasp_type": item.grasp_type,
+        "protocol": config.name,
+        "success": False,
+        "reason": failed.reason if failed.reason == "timeout" else "worker_lost",
+        "message": f"{failed.message} (tried {failed.attempts} times; not stored, so a rerun "
+        "judges it again)",
+    }
+
+
 def results_path(out_dir: str | Path, protocol: str) -> Path:
     return Path(out_dir) / f"results_{protocol}.jsonl"
 
@@ -176,7 +201,9 @@ def input_key(item, config: ProtocolConfig, rule: DeriveRule) -> str:
     h = hashlib.sha1()
     for arr in (item.qpos, item.pregrasp, item.squeeze):
         h.update(b"-" if arr is None else np.asarray(arr, dtype=np.float64).tobytes())
-    h.update(f"{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode())
+    h.update(
+        f"v{VERDICT_VERSION}|{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode()
+    )
     return h.hexdigest()[:16]
 
 
@@ -237,12 +264,12 @@ def evaluate_items(
                desc=f"eval {config.name}", unit="grasp")  # fmt: skip
     work = chunks(pending, chunk_size)
 
-    def take(batch: list[dict]) -> None:
+    def take(batch: list[dict], store: bool = True) -> None:
         for rec in batch:
             rec = _clean(rec)
             rec["input_key"] = keys[rec["grasp_id"]]
             results[rec["grasp_id"]] = rec
-            if sink is not None:
+            if sink is not None and store:
                 sink.write(json.dumps(rec) + "\n")
         if sink is not None:
             sink.flush()
@@ -254,10 +281,16 @@ def evaluate_items(
             for chunk in work:
                 take(worker.run(chunk))
         else:
-            ctx = mp.get_context(start_method) if start_method else mp.get_context()
-            n = min(workers, len(work))
-            with ctx.Pool(n, _init_worker, (config, rule, metrics, sim_options)) as pool:
-                for batch in pool.imap_unordered(_run_chunk, work):
+            limit = chunk_size * config.timeout_s + CHUNK_SLACK_S
+            for index, batch in run_tasks(
+                _run_chunk, work, workers=min(workers, len(work)), initializer=_init_worker,
+                initargs=(config, rule, metrics, sim_options), start_method=start_method,
+                task_timeout=limit,
+            ):  # fmt: skip
+                if isinstance(batch, TaskFailed):
+                    # reported, not stored: a rerun of the same command judges them again
+                    take([_lost_verdict(it, config, batch) for it in work[index]], store=False)
+                else:
                     take(batch)
     finally:
         bar.close()

@@ -3,8 +3,11 @@
 Built with ``MjSpec`` from the foundation's free-floating hand (``dexter_lm.hand.mjcf``):
 
 - the object's convex pieces sit on a free body ``object`` whose total mass is
-  :attr:`SimOptions.object_mass` (split over the pieces by hull volume), at the world origin:
-  the grasp is in the object frame, so the world frame *is* the object frame;
+  :attr:`SimOptions.object_mass` (split over the pieces by hull volume), placed so that at
+  rest the pieces are where the file puts them: the grasp is in the object frame, so the
+  world frame *is* the object frame. The body itself sits at the pieces' centre (precision,
+  see ``__init__``), and the object's motion is measured at its centre of mass, so nothing
+  depends on where the mesh's origin lies;
 - a mocap body ``hand_mocap`` is welded to the palm, so the hand root follows a commanded pose
   while fingers and object interact through contacts (DexGraspBench holds the hand this way);
 - option settings are DexGraspBench/Dexonomy's: timestep 0.004, ``implicitfast``, elliptic
@@ -88,9 +91,16 @@ class GraspScene:
                 geom.friction = friction
                 geom.condim = options.condim
 
-        obj = spec.worldbody.add_body(name="object")
+        # the body sits at the pieces' bounding-box centre and holds them relative to it:
+        # MuJoCo stores mesh vertices in single precision, which, far from the origin, would
+        # round a mesh metres away by micrometres and make its physics differ from the same
+        # mesh at the origin (the body's pose is double precision)
+        everything = np.concatenate([np.asarray(v, np.float64) for v, _ in pieces])
+        self.object_origin = (everything.min(0) + everything.max(0)) / 2
+        obj = spec.worldbody.add_body(name="object", pos=self.object_origin.tolist())
         obj.add_freejoint(name="object_root")
-        names = add_object_pieces(spec, pieces, body=obj)
+        local = [(np.asarray(v, np.float64) - self.object_origin, f) for v, f in pieces]
+        names = add_object_pieces(spec, local, body=obj)
         volumes = np.array([_hull_volume(v) for v, _ in pieces])
         if volumes.sum() <= 0:
             volumes = np.ones(len(pieces))
@@ -121,6 +131,9 @@ class GraspScene:
         if self.object_qadr != POSE_DIM:
             raise RuntimeError(f"object joint at qpos {self.object_qadr}, expected {POSE_DIM}")
         self.object_mass = float(m.body_subtreemass[self.object_body])
+        # the object's centre of mass at rest (object frame = world frame at reset): motion is
+        # measured there, never at the mesh's origin, which may lie anywhere
+        self.object_com0 = self.object_origin + m.body_ipos[self.object_body]
         self._proximity: HandObjectProximity | None = None
 
     @property
@@ -131,11 +144,12 @@ class GraspScene:
         return self._proximity
 
     def reset(self, hand_qpos: np.ndarray) -> None:
-        """Clear all state; hand at ``hand_qpos`` (29,), object at the origin, ctrl = joints."""
+        """Clear all state; hand at ``hand_qpos`` (29,), object at rest (its frame on the world
+        frame), ctrl = joints."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         d.qpos[:POSE_DIM] = hand_qpos
-        d.qpos[self.object_qadr : self.object_qadr + 7] = [0, 0, 0, 1, 0, 0, 0]
+        d.qpos[self.object_qadr : self.object_qadr + 7] = [*self.object_origin, 1, 0, 0, 0]
         self.command(hand_qpos)
         mujoco.mj_forward(m, d)
 
@@ -147,7 +161,24 @@ class GraspScene:
         d.ctrl[:] = hand_qpos[7:]
 
     def object_pose(self) -> np.ndarray:
+        """The object body's pose in the world: xyz of the body (at rest, ``object_origin``:
+        the pieces' bounding-box centre) and its wxyz rotation."""
         return self.data.qpos[self.object_qadr : self.object_qadr + 7].copy()
+
+    def object_motion(self) -> tuple[float, float]:
+        """How far the object moved since :meth:`reset`: (translation of its centre of mass
+        in metres, rotation in degrees).
+
+        Both are independent of where the mesh's origin lies: read at the frame origin, a
+        small turn of an object whose origin is a metre from its body would count as a large
+        move (the origin swings on a long arm), so the same grasp on the same object would
+        pass or fail with the mesh file's choice of origin. The centre of mass is the point
+        the simulator loads (``xfrc_applied`` and gravity act there), and a rotation's angle
+        is the same about every point.
+        """
+        d = self.data
+        translation = float(np.linalg.norm(d.xipos[self.object_body] - self.object_com0))
+        return translation, rotation_angle_deg(d.xquat[self.object_body])
 
 
 def rotation_angle_deg(quat: np.ndarray) -> float:

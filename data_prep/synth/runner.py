@@ -6,12 +6,16 @@ whenever. A finished unit leaves ``shards/<object>/<type>-<chunk>.json`` (its st
 written last and atomically) and, if it kept any grasp, the ``.parquet`` beside it. A restarted
 run skips units whose ``.json`` exists: a killed run continues without duplicates, and a unit
 killed half-way is simply redone (its partial output was never renamed into place).
+
+A worker that dies (``kill -9``, out of memory) does not hang the run: its unit runs again on a
+fresh worker, and a unit whose worker dies twice is left undone and listed in the report's
+``failed_units`` with the reason, so a rerun of the same command tries it again
+(:mod:`dexter_lm.parallel`). Ctrl-C stops the parent and its workers at once.
 """
 
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import time
 import zlib
 from dataclasses import dataclass
@@ -25,6 +29,7 @@ from data_prep.synth.templates import TEMPLATES, get_template
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
 from dexter_lm.io.atomic import atomic_write_text
+from dexter_lm.parallel import TaskFailed, run_tasks
 
 
 @dataclass(frozen=True)
@@ -120,9 +125,17 @@ def _run_unit_star(args: tuple[Unit, str]) -> dict:
 
 
 def run_synthesis(
-    units: list[Unit], out_dir: str | Path, workers: int = 2, progress: bool = True
+    units: list[Unit],
+    out_dir: str | Path,
+    workers: int = 2,
+    progress: bool = True,
+    timeout: float | None = None,
 ) -> dict:
-    """Run every unit not yet done; merge all shards into ``grasps.parquet``; return a report."""
+    """Run every unit not yet done; merge all shards into ``grasps.parquet``; return a report.
+
+    With several workers, a unit whose worker dies twice (or runs past ``timeout`` seconds)
+    is left undone and listed in ``report["failed_units"]``; the rest of the run completes.
+    """
     out_dir = Path(out_dir)
     (out_dir / "shards").mkdir(parents=True, exist_ok=True)
     todo = [u for u in units if not (out_dir / "shards" / f"{u.stem}.json").is_file()]
@@ -130,24 +143,37 @@ def run_synthesis(
     bar = tqdm(total=len(units), initial=len(units) - len(todo), desc="synth", unit="unit",
                disable=not progress)  # fmt: skip
     kept = 0
+    failed: list[dict] = []
     if workers <= 1:
         for u in todo:
             kept += run_unit(u, str(out_dir))["kept"]
             bar.update()
             bar.set_postfix(kept=kept)
     else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(workers) as pool:
-            for stats in pool.imap_unordered(_run_unit_star, [(u, str(out_dir)) for u in todo]):
+        tasks = [(u, str(out_dir)) for u in todo]
+        for index, stats in run_tasks(
+            _run_unit_star, tasks, workers=workers, start_method="spawn", task_timeout=timeout
+        ):
+            if isinstance(stats, TaskFailed):
+                failed.append({"unit": todo[index].stem, "reason": stats.reason,
+                               "message": stats.message})  # fmt: skip
+            else:
                 kept += stats["kept"]
-                bar.update()
-                bar.set_postfix(kept=kept)
+            bar.update()
+            bar.set_postfix(kept=kept)
     bar.close()
     wall = time.perf_counter() - t0
-    return merge_shards(units, out_dir, wall_s=wall, ran_units=len(todo))
+    return merge_shards(units, out_dir, wall_s=wall, ran_units=len(todo) - len(failed),
+                        failed_units=failed)  # fmt: skip
 
 
-def merge_shards(units: list[Unit], out_dir: Path, wall_s: float = 0.0, ran_units: int = 0) -> dict:
+def merge_shards(
+    units: list[Unit],
+    out_dir: Path,
+    wall_s: float = 0.0,
+    ran_units: int = 0,
+    failed_units: list[dict] | None = None,
+) -> dict:
     tables, per_type, total = [], {}, AttemptStats()
     objects_with_grasps = set()
     for u in units:
@@ -179,6 +205,8 @@ def merge_shards(units: list[Unit], out_dir: Path, wall_s: float = 0.0, ran_unit
             for name, st in sorted(per_type.items())
         },
     }
+    if failed_units:
+        report["failed_units"] = failed_units
     if tables:
         merged = _concat_tables(tables)
         write_grasp_table(out_dir / "grasps.parquet", merged)

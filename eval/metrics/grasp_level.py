@@ -93,13 +93,11 @@ def penetration_volume(ctx: GraspContext) -> dict:
 def displacement(ctx: GraspContext) -> dict:
     if ctx.sim is None:
         return {}
-    approach = ctx.sim["approach_pose"]
-    from eval.scene import rotation_angle_deg
-
+    translation, rotation = ctx.sim["approach_motion"]  # of the centre of mass, as the verdict
     dirs = ctx.sim["directions"]
     return {
-        "approach_translation_cm": float(np.linalg.norm(approach[:3])) * 100,
-        "approach_rotation_deg": rotation_angle_deg(approach[3:]),
+        "approach_translation_cm": float(translation) * 100,
+        "approach_rotation_deg": float(rotation),
         "max_translation_cm": max(r["translation"] for r in dirs) * 100 if dirs else None,
         "max_rotation_deg": max(r["rotation_deg"] for r in dirs) if dirs else None,
     }
