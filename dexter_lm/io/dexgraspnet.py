@@ -1,4 +1,10 @@
-"""Import a DexGraspNet release (``dataset/<object>.npy`` + ``meshdata/<object>/coacd/``)."""
+"""Import a DexGraspNet release (``dataset/<object>.npy`` + ``meshdata/<object>/coacd/``).
+
+Each ``dataset/<object>.npy`` is an object array of dicts (``scale``, ``qpos``, …): a pickle.
+It is read with :func:`dexter_lm.io.safe_pickle.load_npy`, which rebuilds plain data only and
+refuses a file that names any other code. The meshes are ``coacd/decomposed.obj`` (CoACD
+pieces as ``o`` groups), the pieces DexGraspNet's own validation collides.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ from dexter_lm.grasp.grasp import Grasp, check_joint_limits
 from dexter_lm.grasp.layouts import from_dexgraspnet
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.hand.model import ShadowHand
+from dexter_lm.io.safe_pickle import UnsafePickleError, load_npy
 
 
 def category_from_object_id(object_id: str) -> str:
@@ -63,13 +70,23 @@ def import_dexgraspnet(
     grasps, ids, paths, scales, cats = [], [], [], [], []
     for f in files:
         try:
-            records = np.load(f, allow_pickle=True)  # the release's own (pickled) format
-        except Exception as err:  # noqa: BLE001 - any unreadable file gets the same message
-            raise ValueError(f"{f}: not a readable DexGraspNet .npy file ({err})") from err
+            records = load_npy(f)  # the release's own format: a pickle, read as data only
+        except UnsafePickleError:
+            raise
+        except ValueError as err:
+            raise ValueError(f"not a readable DexGraspNet .npy file: {err}") from err
+        if records.dtype != object or records.ndim != 1:
+            raise ValueError(
+                f"{f}: not a DexGraspNet grasp file: expected a 1-D object array of dicts, "
+                f"got {records.dtype} {records.shape}"
+            )
         if len(records) == 0:
             warnings.warn(f"{f}: no grasps, skipped", stacklevel=2)
             continue
-        g, s = from_dexgraspnet(list(records))
+        try:
+            g, s = from_dexgraspnet(list(records))
+        except ValueError as err:
+            raise ValueError(f"{f}: {err}") from err
         qpos = g.qpos.copy()
         qpos[:, 7:] = check_joint_limits(
             qpos[:, 7:],
