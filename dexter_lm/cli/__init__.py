@@ -17,6 +17,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("dexter_lm.cli.demo_cmd", "the whole system on unseen objects, with a report"),
     "import": ("dexter_lm.cli.import_cmd", "import a public grasp dataset into a grasp table"),
+    "export": ("dexter_lm.cli.export_cmd", "write a grasp table in DexGraspBench's layout"),
     "inspect": ("dexter_lm.cli.inspect_cmd", "summarise a grasp table (contacts, penetration)"),
     "prep": ("dexter_lm.cli.prep_cmd", "data engine: objects, synth, contacts, build"),
     "train": ("dexter_lm.cli.train_cmd", "train a DextER grasp model (or --resume a run)"),
