@@ -23,7 +23,7 @@ Example:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from data_prep.synth.templates import TEMPLATES
+    from dexter_lm.hand.templates import TEMPLATES
 
     parser.add_argument("--objects", required=True, type=Path, help="object store folder")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from data_prep.objects.store import ObjectStore
     from data_prep.synth.runner import plan_units, run_synthesis
-    from data_prep.synth.templates import TEMPLATES
+    from dexter_lm.hand.templates import TEMPLATES
 
     if args.attempts < 1 or args.chunks < 1 or args.workers < 1:
         raise ValueError("--attempts, --chunks and --workers must be >= 1")

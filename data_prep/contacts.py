@@ -15,8 +15,9 @@ Per contacting link we keep:
 - ``contacts``: one representative point per link for tokenization, the closest one, in
   :data:`~dexter_lm.hand.names.CONTACT_LINKS` order (the tokenizer's link order).
 
-``DEFAULT_THRESHOLD`` is 5 mm: the contact criterion of DexGraspNet-style checks and of the
-calibration in DESIGN.md (100 % of DexGraspNet's validated grasps have ≥ 2 links within it).
+``DEFAULT_THRESHOLD`` is the project's contact threshold
+(:data:`~dexter_lm.grasp.constants.CONTACT_THRESHOLD`, 5 mm): the contact criterion of
+DexGraspNet-style checks, within which every validated DexGraspNet grasp has at least two links.
 
 Scenes are compiled once per (object mesh, scale); tables are annotated scene by scene, in
 worker processes with ``workers > 1``.
@@ -36,12 +37,13 @@ import mujoco
 import numpy as np
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD
 from dexter_lm.grasp.grasp import POSE_DIM, Grasp, check_array
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
 
-DEFAULT_THRESHOLD = 0.005  # m, signed distance link collision geom ↔ object convex piece
+DEFAULT_THRESHOLD = CONTACT_THRESHOLD  # m, signed distance link geom ↔ object convex piece
 CHUNK = 2048  # grasps per worker task: large enough to amortise a scene compile (~30 ms)
 
 Pieces = list[tuple[np.ndarray, np.ndarray]]

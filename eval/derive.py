@@ -1,7 +1,8 @@
 """The one rule that gives a pregrasp and a squeeze to grasps that carry none.
 
 A model's output and DexGraspNet's data are single poses; the protocol needs three. Every
-method is judged with the same rule (DESIGN.md, "Calibration"):
+method is judged with the same rule, so that a method is never favoured by how its stages were
+made:
 
 1. closing direction ``u = Σ_links Jᵀ n`` over the hand links within ``contact_threshold``
    (5 mm) of the object: ``J`` the translational Jacobian of the link's closest point w.r.t.
@@ -13,8 +14,10 @@ method is judged with the same rule (DESIGN.md, "Calibration"):
    normal (the palm normal is −y of the palm frame, the side the fingers curl to);
    ``squeeze = q + delta·u`` (0.1) with the root unchanged. Joints are clipped to their limits.
 
-δ = 0.1 is the calibrated choice: a smaller squeeze barely presses, a larger one knocks the
-object out of the hand (all six: δ 0 → 4 %, 0.05 → 60 %, 0.1 → 67 %, 0.2 → 58 %).
+Why δ = 0.1: the squeeze is what presses the fingers into the object. Measured on DexGraspNet's
+validated grasps (docs/evaluation.md), no squeeze at all holds almost none of them in all six
+directions, success rises to a peak around δ = 0.1, and a larger squeeze knocks the object out
+of the hand.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS, JOINTS
 
@@ -43,7 +47,7 @@ class DeriveRule:
     delta: float = 0.1
     open_step: float = 0.2
     back_off: float = 0.015
-    contact_threshold: float = 0.005
+    contact_threshold: float = CONTACT_THRESHOLD
 
     def __post_init__(self) -> None:
         for name in ("delta", "open_step", "back_off", "contact_threshold"):
@@ -66,7 +70,7 @@ def palm_y_axis(quat: np.ndarray) -> np.ndarray:
 
 
 def closing_direction(
-    qpos: np.ndarray, proximity: HandObjectProximity, threshold: float = 0.005
+    qpos: np.ndarray, proximity: HandObjectProximity, threshold: float = CONTACT_THRESHOLD
 ) -> np.ndarray:
     """(29,) grasp → (22,) per-finger normalised closing direction ``u``."""
     res = proximity.query(qpos[None])

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from dexter_lm.grasp.constants import PENETRATION_CAP
 from eval.derive import unit_quat
 from eval.scene import GraspScene
 
@@ -57,7 +58,7 @@ class ProtocolConfig:
     gravity: float = 9.81  # gravity protocol: m/s²
     max_translation: float = 0.05
     max_rotation_deg: float = 15.0
-    penetration_cap: float = 0.01  # hand–object and hand–hand, metres
+    penetration_cap: float = PENETRATION_CAP  # hand–object and hand–hand, metres
     # radians past a joint limit beyond which a grasp is refused (``joint_limits``) instead of
     # simulated: the simulator clamps joints to their limits, so it would judge another pose.
     # A little past a limit is an optimiser's slack or another hand model's limits (the verdict

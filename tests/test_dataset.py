@@ -139,7 +139,8 @@ def test_save_load_equality(built):
 def test_meta_stats_and_card(built):
     _, out, info = built
     meta = json.loads((out / "meta" / "info.json").read_text())
-    assert meta == info == json.loads((out / "info.json").read_text())
+    assert meta == info
+    assert not (out / "info.json").exists()  # one copy: meta/info.json
     assert meta["layout"] == "dexter29" and meta["schema_version"] == "1"
     stats = json.loads((out / "meta" / "stats.json").read_text())
     assert stats["num_grasps"] == info["splits"]["train"]

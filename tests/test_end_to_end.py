@@ -23,7 +23,7 @@ def test_recipe_train_demo(tmp_path, capsys):
     assert (
         main(["prep", "recipe", str(REPO / "configs" / "data_tiny.yaml"), "--out", str(data)]) == 0
     )
-    info = json.loads((data / "dataset" / "info.json").read_text())
+    info = json.loads((data / "dataset" / "meta" / "info.json").read_text())
     assert info["layout"] == "dexter29"
     synth = json.loads((data / "synth" / "synth_report.json").read_text())
     assert synth["validated"] >= 1, synth  # the engine kept grasps that passed the sim test
@@ -73,10 +73,10 @@ def test_recipe_train_demo(tmp_path, capsys):
 
     # refined retrieval settles the very grasps plain retrieval draws, on the row's object
     from data_prep.dataset import load_grasp_dataset
-    from dexter_lm.generation.refine import GraspRefiner
+    from dexter_lm.cli.experiments import retrieval
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.hand.contact import HandObjectProximity
-    from eval.experiments import retrieval
+    from dexter_lm.refinement import GraspRefiner
 
     splits, objects = load_grasp_dataset(data / "dataset")
     rows = [splits["unseen_obj"][i] for i in range(2)]
@@ -95,7 +95,7 @@ def test_partial_clouds_see_part_of_the_object():
     import numpy as np
     import trimesh
 
-    from eval.experiments import hidden_point_removal, partial_noisy_cloud
+    from dexter_lm.cli.experiments import hidden_point_removal, partial_noisy_cloud
 
     sphere = trimesh.creation.icosphere(radius=0.04)
     pts = np.asarray(trimesh.sample.sample_surface(sphere, 4000, seed=0)[0])

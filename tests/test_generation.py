@@ -182,7 +182,7 @@ def test_hf_generate_with_grammar_processor(tiny, cloud):
 
 
 def test_sampling_threads_auto_and_restored(tiny, cloud):
-    from dexter_lm.generation.threads import auto_threads, torch_threads
+    from dexter_lm.threads import auto_threads, torch_threads
 
     model, processor = tiny
     assert auto_threads(model) == 1  # a tiny CPU model decodes on one thread

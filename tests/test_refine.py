@@ -7,12 +7,12 @@ import pytest
 from eval_fixtures import WRAP_QPOS, cylinder_pieces, inside_qpos
 from scipy.spatial.transform import Rotation
 
-from dexter_lm.generation import GraspRefiner, RefineConfig, refine_prediction
 from dexter_lm.generation.predict import GraspPrediction
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
 from dexter_lm.hand.surface import HandSurface, link_point_distance
+from dexter_lm.refinement import GraspRefiner, RefineConfig, refine_prediction
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -176,7 +176,8 @@ def test_bad_input_is_named(refiner, cloud):
 def test_ranking_keeps_the_wrap_over_an_open_hand_and_a_deep_one(proximity):
     from eval_fixtures import away_qpos
 
-    from dexter_lm.generation.rank import grasp_scores, keep_best
+    from dexter_lm.grasp.quality import grasp_scores
+    from dexter_lm.refinement import keep_best
 
     group = np.stack([away_qpos(0.03), inside_qpos(0.02), WRAP_QPOS, away_qpos(0.01)])
     assert -proximity.query(group[1:2]).distance.min() > 0.01, "test setup: past the cap"
@@ -201,8 +202,8 @@ def test_a_pointed_palm_starts_flush_with_the_surface():
     with the palm face turned flush (a shift alone kept the tilt, and the palm's edge deep)."""
     import trimesh
 
-    from data_prep.synth.placement import PALM_NORMAL
     from dexter_lm.grasp.rotation import quat_to_matrix
+    from dexter_lm.hand.placement import PALM_NORMAL
 
     box = trimesh.creation.box(extents=(0.2, 0.2, 0.1))
     pts, faces = trimesh.sample.sample_surface(box, 6000, seed=0)
@@ -303,7 +304,7 @@ def test_settle_opens_fingers_that_backing_out_pushes_deeper():
     """The wrap 2 cm inside the cylinder with its fingers closed further into it: backing the
     palm out alone pushes the far-side fingers deeper (past the protocol's 1 cm cap); opening
     the penetrating fingers first, then closing them, leaves it under 2.5 mm and touching."""
-    from data_prep.synth.templates import TEMPLATES
+    from dexter_lm.hand.templates import TEMPLATES
 
     prox = HandObjectProximity(cylinder_pieces())
     q = inside_qpos(0.02)
@@ -327,9 +328,9 @@ def test_polish_turns_a_dropping_grasp_into_one_that_holds(refiner, pieces, prox
     itself scores above the threshold and comes back unchanged."""
     from eval_fixtures import palm_axes
 
-    from data_prep.synth.placement import PALM_FACE
-    from dexter_lm.generation.rank import grasp_scores
-    from dexter_lm.generation.refine import moved
+    from dexter_lm.grasp.quality import grasp_scores
+    from dexter_lm.hand.placement import PALM_FACE
+    from dexter_lm.refinement import moved
     from eval.api import SuccessTest
     from eval.scene import GraspScene, SimOptions
 
@@ -353,7 +354,7 @@ def test_polish_turns_a_dropping_grasp_into_one_that_holds(refiner, pieces, prox
 
 
 def test_refine_prediction_polishes_unsteered_grasps_only(refiner, cloud, pieces, wrap_contacts):
-    from dexter_lm.generation.refine import polish_prediction
+    from dexter_lm.refinement import polish_prediction
 
     pred = GraspPrediction(
         grasps=Grasp(WRAP_QPOS[None]), actions=np.zeros((1, 29), int),

@@ -15,8 +15,8 @@ import trimesh
 from data_prep.objects.store import ObjectRecord, ObjectStore
 from data_prep.synth.engine import Synthesizer, SynthObject
 from data_prep.synth.runner import plan_units, run_synthesis
-from data_prep.synth.templates import TEMPLATES, get_template
 from dexter_lm.grasp.table import read_grasp_table
+from dexter_lm.hand.templates import TEMPLATES, get_template
 from eval.judge import EvalItem, judge_grasp
 
 

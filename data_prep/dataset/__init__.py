@@ -1,10 +1,18 @@
-"""Grasp datasets on disk (HF ``datasets``): build from grasp tables, load for training."""
+"""Grasp datasets on disk (HF ``datasets``): built here from grasp tables; the format and its
+loader live in :mod:`dexter_lm.dataset`."""
 
 from data_prep.dataset.build import BuildConfig, build_dataset, compute_stats, guess_grasp_type
-from data_prep.dataset.load import example_inputs, load_grasp_dataset, load_objects, read_info
-from data_prep.dataset.objects import ObjectCloud, instance_id
-from data_prep.dataset.schema import GRASP_FEATURES, OBJECT_FEATURES, SCHEMA_VERSION
 from data_prep.dataset.splits import SPLITS, assign_splits, held_out_objects
+from dexter_lm.dataset import (
+    SCHEMA_VERSION,
+    ObjectCloud,
+    example_inputs,
+    instance_id,
+    load_grasp_dataset,
+    load_objects,
+    read_info,
+)
+from dexter_lm.dataset.schema import GRASP_FEATURES, OBJECT_FEATURES
 
 __all__ = [
     "GRASP_FEATURES",

@@ -1,4 +1,4 @@
-"""Grasp tables + objects → an HF dataset on disk (schema in :mod:`data_prep.dataset.schema`).
+"""Grasp tables + objects → an HF dataset on disk (schema in :mod:`dexter_lm.dataset.schema`).
 
 Steps: read and merge the tables; annotate contacts where a row has none
 (:mod:`data_prep.contacts`); one point cloud per object instance; the object parts each contact
@@ -22,9 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from data_prep.contacts import DEFAULT_THRESHOLD, annotate_table
-from data_prep.dataset.objects import ObjectCloud, cloud_from_mesh, cloud_from_store, instance_id
-from data_prep.dataset.schema import GRASP_FEATURES, OBJECT_FEATURES, SCHEMA_VERSION
+from data_prep.dataset.objects import cloud_from_mesh, cloud_from_store
 from data_prep.dataset.splits import SPLITS, assign_splits
+from dexter_lm.dataset.load import SCHEMA_VERSION
+from dexter_lm.dataset.objects import ObjectCloud, instance_id
+from dexter_lm.dataset.schema import GRASP_FEATURES, OBJECT_FEATURES
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.grasp.table import GraspTable, read_grasp_table
@@ -415,7 +417,6 @@ def build_dataset(
             **cfg.extra,
         }
         _write_json(tmp / "meta" / "info.json", info)
-        _write_json(tmp / "info.json", info)
         write_card(tmp / "README.md", info, stats, by_split)
         _replace_dir(tmp, out)
     except BaseException:

@@ -42,7 +42,7 @@ def write_card(path: Path, info: dict, stats: dict, by_split: dict[str, list[dic
         f"`{info['layout']}` in the object frame, schema version {info['schema_version']}. "
         f"Sources: {', '.join(f'{k} ({v})' for k, v in sorted(info['sources'].items()))}.",
         "",
-        "Load with `data_prep.dataset.load_grasp_dataset(DIR)` (splits as a `DatasetDict` and "
+        "Load with `dexter_lm.dataset.load_grasp_dataset(DIR)` (splits as a `DatasetDict` and "
         "the object clouds), or `datasets.load_from_disk(DIR/grasps)`. Point clouds are stored "
         "once per object instance in `objects/` (keyed by the rows' `object_id`).",
         "",

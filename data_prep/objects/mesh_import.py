@@ -33,9 +33,10 @@ import numpy as np
 import trimesh
 
 from data_prep.objects.asset import ObjectAsset
+from dexter_lm.geometry import units
 
 MESH_SUFFIXES = (".obj", ".stl", ".glb", ".gltf", ".ply")
-MM_DIAGONAL = 3.0
+MM_DIAGONAL = units.MM_DIAGONAL
 DEGENERATE_VOLUME = 1e-6
 MAX_OPEN_EDGE_FRACTION = 0.02
 CENTERS = ("bbox", "centroid", "none")
@@ -90,8 +91,9 @@ def clean_mesh(mesh: trimesh.Trimesh, name: str) -> trimesh.Trimesh:
 
 
 def detect_scale(mesh: trimesh.Trimesh) -> float:
-    """1.0 for metres, 0.001 for millimetres (bounding-box diagonal > ``MM_DIAGONAL``)."""
-    return 0.001 if float(np.linalg.norm(mesh.extents)) > MM_DIAGONAL else 1.0
+    """1.0 for metres, 0.001 for millimetres (bounding-box diagonal > ``MM_DIAGONAL``; the
+    rule of :mod:`dexter_lm.geometry.units`, which ``dexter generate`` applies too)."""
+    return units.detect_scale(float(np.linalg.norm(mesh.extents)))
 
 
 def category_from_path(path: Path, root: Path | None = None) -> str:

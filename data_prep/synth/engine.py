@@ -19,17 +19,17 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from data_prep.synth.closing import FINGER_JOINTS, close_fingers
-from data_prep.synth.placement import (
+from dexter_lm.grasp.rotation import quat_to_matrix, rotation_angle_between
+from dexter_lm.hand.closing import FINGER_JOINTS, close_fingers
+from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
+from dexter_lm.hand.placement import (
     PALM_NORMAL,
     opposite_point,
     palm_placement,
     pinch_placement,
     roll_aligning,
 )
-from data_prep.synth.templates import GraspTemplate
-from dexter_lm.grasp.rotation import quat_to_matrix, rotation_angle_between
-from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
+from dexter_lm.hand.templates import GraspTemplate
 from eval.derive import DeriveRule, derive_stages
 from eval.judge import EvalItem, judge_grasp
 from eval.protocols import ProtocolConfig

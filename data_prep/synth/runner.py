@@ -25,9 +25,9 @@ import numpy as np
 from tqdm import tqdm
 
 from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject
-from data_prep.synth.templates import TEMPLATES, get_template
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
+from dexter_lm.hand.templates import TEMPLATES, get_template
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.parallel import TaskFailed, run_tasks
 

@@ -5,25 +5,21 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import torch
+import trimesh
+
+from dexter_lm.generation.loading import load_model
+from dexter_lm.generation.predict import predict_grasps
+from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.refinement import GraspRefiner, polish_prediction, refine_prediction
 
 
 def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
     """Grasps/s of sampling and of refining the same grasps (fit on the cloud, settle on the
     mesh, then polish the ones with little force closure), and refinement's cost relative to
     sampling, measured in the same run; polish is timed on its own too."""
-    import torch
-    import trimesh
-
-    from dexter_lm.cli.generate_cmd import resolve_model_dir
-    from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.generation.refine import GraspRefiner, polish_prediction, refine_prediction
-    from dexter_lm.hand.contact import HandObjectProximity
-    from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
-
     torch.set_num_threads(threads)
-    model_dir = resolve_model_dir(None)
-    processor = DexterProcessor.from_pretrained(model_dir)
-    model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
+    model, processor, _ = load_model(None)
     mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=32)
     points = np.asarray(trimesh.sample.sample_surface(mesh, 4096, seed=0)[0], np.float64)
     pieces = [(np.asarray(mesh.vertices), np.asarray(mesh.faces))]

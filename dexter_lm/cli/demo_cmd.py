@@ -8,6 +8,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
+
+from dexter_lm.grasp.constants import POSE_DIM, STEER_WITHIN
 
 DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw:
 
@@ -105,38 +108,34 @@ def _steer_contacts(points: np.ndarray, rng, n: int = 12) -> list[tuple[str, np.
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from data_prep.objects.store import read_meta
-    from dexter_lm.cli.generate_cmd import resolve_model_dir
-    from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.generation.refine import refine_prediction
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from dexter_lm.grasp.grasp import Grasp
-    from dexter_lm.grasp.table import GraspTable, write_grasp_table
-    from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
-    from eval.api import evaluate_grasps
-    from eval.experiments import steered_distances
-
     if args.candidates < 1:
         raise ValueError(f"--candidates: must be >= 1, got {args.candidates}")
     if args.candidates > 1 and not args.refine:
         raise ValueError("--candidates: ranking scores refined grasps; drop --no-refine")
+    if args.samples < 1 or args.objects < 1 or args.workers < 1:
+        raise ValueError("--samples, --objects and --workers: must be >= 1")
+    if args.model is not None and not args.model.exists():
+        raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    import torch
+
+    from data_prep.objects.store import read_meta
+    from dexter_lm.cli.experiments import steered_distances
+    from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+    from dexter_lm.grasp.grasp import Grasp
+    from dexter_lm.grasp.table import GraspTable, write_grasp_table
+    from dexter_lm.refinement import GraspRefiner
+    from eval.api import evaluate_grasps
+
     t_start = time.perf_counter()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    model_dir = resolve_model_dir(args.model)
     torch.manual_seed(args.seed)
-    processor = DexterProcessor.from_pretrained(model_dir)
-    model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
+    model, processor, model_dir = load_model(args.model)
     print(f"model: {model_dir}")
     objects = _make_objects(out, args.objects)
     rng = np.random.default_rng(args.seed)
-    refiner = None
-    if args.refine:
-        from dexter_lm.generation.refine import GraspRefiner
-
-        refiner = GraspRefiner()
+    refiner = GraspRefiner() if args.refine else None
     C = args.candidates
     methods = ["model + refine", "model"] if args.refine else ["model"]
     if C > 1:
@@ -148,68 +147,55 @@ def run(args: argparse.Namespace) -> int:
     steering: list[dict] = []
     parse = {"sequences": 0, "parsed": 0}
     t_refine = 0.0
+    bar = tqdm(total=4 * len(objects), desc="generate + refine", unit="prompt")
     for family, obj_dir in objects:
         meta = read_meta(obj_dir)
         with np.load(obj_dir / "points.npz") as data:
             points = data["points"].astype(np.float64)
             normals = data["normals"].astype(np.float64) if "normals" in data else None
         pieces = load_convex_pieces(obj_dir / "convex.obj") if refiner else None
+        obj = GraspObject(points, normals=normals, pieces=pieces)
         prompts = [(text, None) for text in INSTRUCTIONS[family]]
         prompts.append((INSTRUCTIONS[family][0], "point"))  # Steer-1 with a position
         prompts.append((INSTRUCTIONS[family][1], ["rh_ffdistal", "rh_thdistal"]))  # links only
         for pi, (text, contacts) in enumerate(prompts):
-            pred = None
+            options = GenerationOptions(
+                num_samples=args.samples, candidates=C, refine=refiner is not None,
+                temperature=args.temperature, seed=args.seed + pi, keep_first=True,
+            )  # fmt: skip
+            res = None
             candidates = [[c] for c in _steer_contacts(points, rng)] if contacts == "point" else [
                 contacts]  # fmt: skip
             for cand in candidates:
                 try:
-                    pred = predict_grasps(
-                        model, processor, points, text, contacts=cand,
-                        num_samples=args.samples * C, seed=args.seed + pi,
-                        temperature=args.temperature,
-                    )  # fmt: skip
+                    res = generate_grasps(model, processor, obj, text, cand, options, refiner)
                 except ValueError:  # a requested point outside the model's contact range
                     continue
                 contacts = cand
                 break
-            if pred is None:
+            bar.update(1)
+            if res is None:
                 print(f"  {meta['object_id']}: no steering point inside the model's range")
                 continue
             if pi == 2:
                 link, point = contacts[0]
-            parse["sequences"] += pred.stats["sampled"]
-            parse["parsed"] += pred.stats["parsed"]
+            raw = res.raw
+            parse["sequences"] += raw.stats["sampled"]
+            parse["parsed"] += raw.stats["parsed"]
             tag = "free" if contacts is None else ("steer_point" if pi == 2 else "steer_links")
-            if len(pred.grasps) != args.samples * C:
-                raise RuntimeError(f"{meta['object_id']}: {len(pred.grasps)} of "
+            if len(raw.grasps) != args.samples * C:
+                raise RuntimeError(f"{meta['object_id']}: {len(raw.grasps)} of "
                                    f"{args.samples * C} samples parsed")  # fmt: skip
             # the first of each group of C is the one-sample grasp; ranking picks among all C
             first = slice(None, None, C)
-            by_method = {"model": (pred.grasps.qpos[first], pred.contacts[first])}
+            by_method = {"model": (raw.grasps.qpos[first], raw.contacts[first])}
             if refiner is not None:
-                t0 = time.perf_counter()
-                fitted = refine_prediction(
-                    pred, points, normals=normals, pieces=pieces,
-                    steered=0 if contacts is None else len(contacts),
-                    refiner=refiner, seed=args.seed + pi, polish=C == 1,
-                )  # fmt: skip
+                t_refine += res.seconds["refine"]
+                one = res.first if C > 1 else res.grasps
+                by_method["model + refine"] = (one.grasps.qpos, one.contacts)
                 if C > 1:
-                    from dexter_lm.generation.rank import keep_best
-                    from dexter_lm.hand.contact import HandObjectProximity
-
-                    # ranked on the settled scores; the kept grasps, and the one-sample row's
-                    # first of each group, polished after (as a one-sample run polishes)
-                    proximity = HandObjectProximity(pieces)
-                    unsteered = contacts is None
-                    best = keep_best(fitted, proximity, C, refiner if unsteered else None)
-                    one = fitted.grasps.qpos[first]
-                    if unsteered:
-                        one, _ = refiner.polish(one, proximity)
-                    by_method["model + refine"] = (one, fitted.contacts[first])
-                    by_method["model + refine + rank"] = (best.grasps.qpos, best.contacts)
-                else:
-                    by_method["model + refine"] = (fitted.grasps.qpos, fitted.contacts)
-                t_refine += time.perf_counter() - t0
+                    by_method["model + refine + rank"] = (res.grasps.grasps.qpos,
+                                                          res.grasps.contacts)  # fmt: skip
             for method, (qpos, wrote) in by_method.items():
                 r = rows[method]
                 for k in range(len(qpos)):
@@ -224,15 +210,17 @@ def run(args: argparse.Namespace) -> int:
                     # where did the steered link land? nearest point of its surface to the request
                     asked = [{"contacts": [{"link": link, "point": point}]}] * len(qpos)
                     dists = np.asarray(steered_distances(asked, qpos, 1))
+                    within = float(np.mean(dists < STEER_WITHIN))
                     steering.append({"object_id": meta["object_id"], "method": method,
                                      "link": link, "point": point.tolist(),
                                      "median_dist_m": float(np.median(dists)),
-                                     "within_1cm": float(np.mean(dists < 0.01))})  # fmt: skip
-        print(f"  {meta['object_id']}: {len(prompts)} prompts × {args.samples} grasps")
+                                     "within_1cm": within})  # fmt: skip
+    bar.close()
     tables = {}
     for method, r in rows.items():
         tables[method] = GraspTable(
-            grasps=Grasp(np.asarray(r["qpos"]).reshape(-1, 29)), object_id=r["oid"],
+            grasps=Grasp(np.asarray(r["qpos"]).reshape(-1, POSE_DIM)),
+            object_id=r["oid"],
             object_path=r["path"], object_scale=1.0, grasp_id=r["gid"], category=r["cat"],
             contacts=r["contacts"], instruction=r["instr"], source="dexter-lm",
             extra={"method": method},

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -91,25 +90,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def resolve_model_dir(path: Path | None) -> Path:
-    """A run dir, a checkpoint dir or a model dir → the folder holding config.json."""
-    if path is None:
-        from importlib.resources import files
-
-        default = Path(str(files("dexter_lm").joinpath("default_model")))
-        if not (default / "config.json").is_file():
-            raise ValueError("--model: not given and no default model is installed")
-        return default
-    for cand in (
-        path,
-        path / "pretrained_model",
-        path / "checkpoints" / "last" / "pretrained_model",
-    ):
-        if (cand / "config.json").is_file():
-            return cand
-    raise ValueError(f"--model: no DextER model (config.json) in {str(path)!r}")
-
-
 def load_object_points(path: Path, scale: float, n: int, seed: int) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"--object: {str(path)!r} not found")
@@ -171,86 +151,59 @@ def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     return target
 
 
-def run(args: argparse.Namespace) -> int:
-    from transformers.utils import logging as hf_logging
-
-    from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.grasp.table import GraspTable, write_grasp_table
-    from dexter_lm.modeling import DexterForGraspGeneration
-    from dexter_lm.modeling.processing_dexter import DexterProcessor
-
-    hf_logging.set_verbosity_error()
-    hf_logging.disable_progress_bar()
+def check_arguments(args: argparse.Namespace) -> bool:
+    """Every check that needs no model or mesh, before the heavy imports: a user learns of a
+    typo in seconds. Returns whether --object is a mesh."""
+    if not args.object.is_file():
+        raise FileNotFoundError(f"--object: {str(args.object)!r} not found")
+    suffix = args.object.suffix.lower()
+    if suffix not in MESH_SUFFIXES + (".npy", ".npz"):
+        raise ValueError(f"--object: unsupported file type {suffix!r} (mesh, .npy or .npz)")
+    if not args.scale > 0:
+        raise ValueError(f"--scale: must be > 0, got {args.scale}")
+    for name in ("num_samples", "candidates", "batch_size", "cloud_points"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.threads < 0:
         raise ValueError(f"--threads: must be >= 0, got {args.threads}")
-    if args.num_samples < 1:
-        raise ValueError(f"--num-samples: must be >= 1, got {args.num_samples}")
-    if args.candidates < 1:
-        raise ValueError(f"--candidates: must be >= 1, got {args.candidates}")
-    is_mesh = args.object.suffix.lower() in MESH_SUFFIXES
+    is_mesh = suffix in MESH_SUFFIXES
     if args.candidates > 1 and not (args.refine and is_mesh):
         raise ValueError("--candidates: ranking needs refinement and a mesh --object (it scores "
                          "the settled contacts on the mesh)")  # fmt: skip
-    model_dir = resolve_model_dir(args.model)
+    if args.model is not None and not args.model.exists():
+        raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    return is_mesh
+
+
+def run(args: argparse.Namespace) -> int:
+    is_mesh = check_arguments(args)
+    from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
+    from dexter_lm.geometry.convex_obj import load_convex_pieces
+    from dexter_lm.grasp.table import GraspTable, write_grasp_table
+
+    model, processor, model_dir = load_model(args.model)
     points = load_object_points(args.object, args.scale, args.cloud_points, args.seed)
     collide = collision_mesh(args.object, args.out, args.decompose) if is_mesh else None
-    processor = DexterProcessor.from_pretrained(model_dir)
-    model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
-    t0 = time.perf_counter()
-    pred = predict_grasps(
-        model,
-        processor,
-        points,
-        args.instruction,
-        contacts=args.contact,
-        num_samples=args.num_samples * args.candidates,
+    pieces = load_convex_pieces(collide, args.scale) if collide and args.refine else None
+    options = GenerationOptions(
+        num_samples=args.num_samples,
+        candidates=args.candidates,
+        refine=args.refine,
         temperature=args.temperature,
         top_p=args.top_p,
+        seed=args.seed,
         batch_size=args.batch_size,
         constrained=not args.unconstrained,
-        seed=args.seed,
         num_threads=args.threads or None,
     )
-    seconds = time.perf_counter() - t0
+    result = generate_grasps(
+        model, processor, GraspObject(points, pieces=pieces), args.instruction, args.contact,
+        options,
+    )  # fmt: skip
+    pred = result.grasps
     n = len(pred.grasps)
     if n == 0:
         raise ValueError("no sampled sequence parsed into a grasp (try without --unconstrained)")
-    refine_seconds = None
-    if args.refine:
-        from dexter_lm.generation.refine import GraspRefiner, refine_prediction
-
-        t1 = time.perf_counter()
-        from dexter_lm.geometry.convex_obj import load_convex_pieces
-
-        pieces = load_convex_pieces(collide, args.scale) if collide else None
-        refiner = GraspRefiner()  # one for refining and polishing: it builds the hand model
-        # with candidates, the ranking reads the settled grasps' own scores: polish after it
-        pred = refine_prediction(
-            pred, points, pieces=pieces, steered=len(args.contact), seed=args.seed,
-            refiner=refiner, polish=args.candidates == 1,
-        )  # fmt: skip
-        if args.candidates > 1:
-            from dataclasses import replace
-
-            from dexter_lm.generation.rank import keep_best
-            from dexter_lm.grasp.grasp import Grasp
-            from dexter_lm.hand.contact import HandObjectProximity
-
-            whole = n - n % args.candidates  # unparsed samples (--unconstrained) leave a rest
-            if whole == 0:
-                raise ValueError(f"--candidates: only {n} samples parsed, fewer than a group")
-            if whole < n:
-                keep = slice(0, whole)
-                pred = replace(
-                    pred, grasps=Grasp(pred.grasps.qpos[keep]), actions=pred.actions[keep],
-                    contacts=pred.contacts[keep], token_ids=pred.token_ids[keep],
-                    raw_grasps=Grasp(pred.raw_grasps.qpos[keep]),
-                )  # fmt: skip
-            proximity = HandObjectProximity(pieces)
-            polish = None if args.contact else refiner
-            pred = keep_best(pred, proximity, args.candidates, polish_with=polish)
-            n = len(pred.grasps)
-        refine_seconds = time.perf_counter() - t1
     table = GraspTable(
         grasps=pred.grasps,
         object_id=[args.object.stem] * n,
@@ -275,6 +228,8 @@ def run(args: argparse.Namespace) -> int:
     elif not args.decompose:
         print("note: `dexter eval` collides this mesh as one convex hull (--no-decompose)",
               file=sys.stderr)  # fmt: skip
+    seconds = result.seconds["sample"]
+    refine_seconds = result.seconds.get("refine")
     print(
         json.dumps(
             {

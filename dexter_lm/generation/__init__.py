@@ -1,22 +1,25 @@
-"""Grammar-constrained, steerable, batched grasp generation."""
+"""Grammar-constrained, steerable, batched grasp generation, and the pipeline around it."""
 
 from dexter_lm.generation.grammar import GraspGrammar, GraspGrammarLogitsProcessor
-from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
-from dexter_lm.generation.refine import (
-    GraspRefiner,
-    RefineConfig,
-    polish_prediction,
-    refine_prediction,
+from dexter_lm.generation.loading import load_model, resolve_model_dir
+from dexter_lm.generation.pipeline import (
+    GenerationOptions,
+    GenerationResult,
+    GraspObject,
+    generate_grasps,
 )
+from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
 
 __all__ = [
+    "GenerationOptions",
+    "GenerationResult",
     "GraspGrammar",
     "GraspGrammarLogitsProcessor",
+    "GraspObject",
     "GraspPrediction",
-    "GraspRefiner",
-    "RefineConfig",
+    "generate_grasps",
+    "load_model",
     "parse_contacts",
-    "polish_prediction",
     "predict_grasps",
-    "refine_prediction",
+    "resolve_model_dir",
 ]

@@ -23,11 +23,11 @@ import torch
 from transformers import TopPLogitsWarper
 
 from dexter_lm.generation.grammar import AFTER_ACTIONS, GraspGrammar
-from dexter_lm.generation.threads import auto_threads, torch_threads
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
 from dexter_lm.modeling.processing_dexter import DexterProcessor
+from dexter_lm.threads import auto_threads, torch_threads
 
 FREE = -1  # a slot of the steering schedule the model fills
 

@@ -13,10 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.rotation import canonical_quat, quat_to_matrix
 from dexter_lm.hand.names import JOINTS, NUM_JOINTS
-
-POSE_DIM = 7 + NUM_JOINTS  # 29
 
 
 def check_array(name: str, value: np.ndarray, shape: tuple[int | None, ...]) -> np.ndarray:

@@ -61,3 +61,16 @@ def rotation_angle_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a, b = canonical_quat(a), canonical_quat(b)
     dot = np.abs(np.sum(a * b, axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
+def rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A (3, 3) rotation matrix R with R a = b, for unit vectors a and b (the smallest turn)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    rot, _ = Rotation.align_vectors(b[None], a[None])
+    return rot.as_matrix()
+
+
+def rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle`` (rad) about ``axis`` (any length > 0)."""
+    axis = np.asarray(axis, np.float64)
+    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()

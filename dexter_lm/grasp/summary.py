@@ -8,6 +8,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD, PENETRATION_CAP
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.hand.contact import HandObjectProximity
 
@@ -21,7 +22,7 @@ def _stats(values: np.ndarray) -> dict:
 
 
 def summarize_table(
-    table: GraspTable, contact_threshold: float = 0.005, progress: bool = True
+    table: GraspTable, contact_threshold: float = CONTACT_THRESHOLD, progress: bool = True
 ) -> dict:
     """Per object: grasp count, fraction with ≥ 2 hand links within ``contact_threshold`` of
     the surface, max hand-into-object penetration (m) and hand self-penetration (m)."""
@@ -51,7 +52,7 @@ def summarize_table(
             "scales": sorted(entry["scales"]),
             "frac_two_links_within_5mm": float(two_links[rows].mean()),
             "max_penetration_m": _stats(penetration[rows]),
-            "self_penetration_over_1cm": float(np.mean(self_pen > 0.01)),
+            "self_penetration_over_1cm": float(np.mean(self_pen > PENETRATION_CAP)),
         }
     return {
         "n": len(table),

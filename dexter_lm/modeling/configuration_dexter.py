@@ -12,18 +12,11 @@ from huggingface_hub.dataclasses import strict
 from transformers import AutoConfig, PreTrainedConfig
 from transformers.configuration_utils import SubConfigSpec
 
-# The default LM: Qwen2 architecture, small enough to train from scratch on 2 CPU cores.
-DEFAULT_TEXT_CONFIG = {
-    "hidden_size": 256,
-    "intermediate_size": 768,
-    "num_hidden_layers": 4,
-    "num_attention_heads": 4,
-    "num_key_value_heads": 4,
-    "max_position_embeddings": 512,
-    "vocab_size": 2048,
-    "tie_word_embeddings": True,
-    "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0},
-}
+from dexter_lm.training.config import ModelConfig
+
+# The default LM: the training config's default size (a Qwen2 small enough to train from
+# scratch on 2 CPU cores), so that the size is written down in one place.
+DEFAULT_TEXT_CONFIG = {k: v for k, v in ModelConfig().text_config().items() if k != "model_type"}
 
 POINT_ENCODER_TYPES = ("pointnet_groups",)
 

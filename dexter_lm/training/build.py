@@ -51,29 +51,12 @@ def build_processor(
 
 
 def model_config(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterConfig:
-    point = {
-        "num_tokens": model_cfg.num_visual_tokens,
-        "group_size": model_cfg.group_size,
-        "pointnet_dims": list(model_cfg.point_dims),
-        "hidden_size": model_cfg.point_hidden,
-        "coord_scale": model_cfg.coord_scale,
-    }
-    text = {
-        "model_type": "qwen2",
-        "vocab_size": processor.vocab_size,
-        "hidden_size": model_cfg.hidden_size,
-        "intermediate_size": model_cfg.intermediate_size,
-        "num_hidden_layers": model_cfg.num_layers,
-        "num_attention_heads": model_cfg.num_heads,
-        "num_key_value_heads": model_cfg.num_kv_heads,
-        "max_position_embeddings": model_cfg.max_position_embeddings,
-        "tie_word_embeddings": True,
-        "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0},
-        "pad_token_id": processor.ids.pad,
-        "eos_token_id": processor.ids.im_end,
-    }
+    """The model config of a run: its ``model`` section's sizes, the processor's token ids."""
+    text = model_cfg.text_config(processor.vocab_size, processor.ids.pad, processor.ids.im_end)
     return DexterConfig(
-        point_config=point, text_config=text, vision_pad_token_id=processor.vision_pad_id
+        point_config=model_cfg.point_config(),
+        text_config=text,
+        vision_pad_token_id=processor.vision_pad_id,
     )
 
 

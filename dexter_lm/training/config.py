@@ -89,6 +89,42 @@ class ModelConfig:
             "expected a non-empty list of ints >= 1",
         )
 
+    def point_config(self) -> dict[str, Any]:
+        """The point encoder's part of the model config (``DexterPointEncoderConfig``)."""
+        return {
+            "num_tokens": self.num_visual_tokens,
+            "group_size": self.group_size,
+            "pointnet_dims": list(self.point_dims),
+            "hidden_size": self.point_hidden,
+            "coord_scale": self.coord_scale,
+        }
+
+    def text_config(
+        self,
+        vocab_size: int | None = None,
+        pad_token_id: int | None = None,
+        eos_token_id: int | None = None,
+    ) -> dict[str, Any]:
+        """The LM's part of the model config: a Qwen2 of this size (the only place the default
+        LM size is written down; ``DexterConfig``'s default is built from it)."""
+        out = {
+            "model_type": "qwen2",
+            "vocab_size": self.text_vocab_size if vocab_size is None else vocab_size,
+            "hidden_size": self.hidden_size,
+            "intermediate_size": self.intermediate_size,
+            "num_hidden_layers": self.num_layers,
+            "num_attention_heads": self.num_heads,
+            "num_key_value_heads": self.num_kv_heads,
+            "max_position_embeddings": self.max_position_embeddings,
+            "tie_word_embeddings": True,
+            "rope_parameters": {"rope_type": "default", "rope_theta": 10000.0},
+        }
+        if pad_token_id is not None:
+            out["pad_token_id"] = pad_token_id
+        if eos_token_id is not None:
+            out["eos_token_id"] = eos_token_id
+        return out
+
 
 @dataclass
 class DataConfig:

@@ -1,21 +1,8 @@
-"""Training data: the on-disk schema the trainer reads, and a deterministic example stream.
+"""Training data: a split in memory and a deterministic example stream.
 
-Schema (HF ``datasets`` saved with ``save_to_disk``)::
-
-    DATA_DIR/
-      grasps/    DatasetDict of splits (train, seen_val, unseen_obj, ...) — or one Dataset,
-                 read as the split "train". (If DATA_DIR/grasps is absent, DATA_DIR itself.)
-                 object_id    string
-                 grasp        list<float64>   the grasp in the dataset's layout, object frame
-                 contacts     list<struct<link: string, point: list<float64>[3]>>  object frame
-                              (may be empty or null; ``point`` may be null: link only)
-                 instruction  string          (or ``instructions``: list<string>, one drawn
-                                               per example)
-                 layout       string, optional per row; must agree with the dataset layout
-      objects/   Dataset, one row per object, stored once:
-                 object_id    string
-                 points       list<list<float32>[3]>   surface points (P, 3), object frame, m
-      info.json  optional {"layout": "dexter29", ...}; default layout dexter29
+The on-disk format is :mod:`dexter_lm.dataset.schema` (read by :mod:`dexter_lm.dataset.load`);
+training needs only grasp rows with ``object_id``, ``grasp`` and ``instruction`` or
+``instructions`` (``contacts`` optional), and object rows with ``object_id`` and ``points``.
 
 The stream is a pure function of (seed, position): epoch e visits the rows in the permutation
 ``default_rng([seed, e])``, and example ``position`` draws its point sample, contact order,
@@ -25,7 +12,6 @@ sees exactly the data an uninterrupted one would, with no sampler state to save.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,10 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from dexter_lm.modeling.processing_dexter import DexterProcessor, check_points
+from dexter_lm.dataset import load as dataset_load
+from dexter_lm.modeling.processing_dexter import DexterProcessor
 from dexter_lm.training.config import DataConfig
-
-DEFAULT_LAYOUT = "dexter29"
 
 
 @dataclass
@@ -59,49 +44,18 @@ class ObjectClouds:
     centres: dict[str, np.ndarray]  # object_id → (3,) mean of the full cloud
 
 
-def _load_from_disk(path: Path):
-    import datasets  # heavy import, only when data is read
-
-    try:
-        return datasets.load_from_disk(str(path))
-    except (FileNotFoundError, ValueError) as exc:
-        raise ValueError(f"dataset {str(path)!r}: cannot load with datasets ({exc})") from None
-
-
-def dataset_layout(data_dir: str | Path) -> str:
-    info = Path(data_dir) / "info.json"
-    if info.is_file():
-        try:
-            return str(json.loads(info.read_text(encoding="utf-8")).get("layout", DEFAULT_LAYOUT))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{info}: invalid JSON ({exc})") from None
-    return DEFAULT_LAYOUT
-
-
 def load_objects(data_dir: str | Path) -> ObjectClouds:
-    path = Path(data_dir) / "objects"
-    if not path.exists():
-        raise ValueError(f"data: {str(path)!r} not found (object point clouds, see the schema)")
-    ds = _load_from_disk(path)
-    for col in ("object_id", "points"):
-        if col not in ds.column_names:
-            raise ValueError(f"{path}: missing column {col!r}; has {ds.column_names}")
-    points, centres = {}, {}
-    for oid, pts in zip(ds["object_id"], ds.with_format("numpy")["points"]):
-        arr = check_points(np.stack(pts) if pts.dtype == object else pts, f"objects[{oid}].points")
-        points[oid] = arr.astype(np.float32)
-        centres[oid] = arr.mean(axis=0)
-    if not points:
-        raise ValueError(f"{path}: no objects")
+    """The dataset's clouds as training uses them: points and each object's centre."""
+    clouds = dataset_load.load_objects(data_dir)
+    points = {oid: c.points for oid, c in clouds.items()}
+    centres = {oid: c.points.astype(np.float64).mean(axis=0) for oid, c in clouds.items()}
     return ObjectClouds(points, centres)
 
 
 def load_grasps(data_dir: str | Path, split: str = "train") -> GraspRecords:
     root = Path(data_dir)
-    if not root.exists():
-        raise ValueError(f"data: {str(root)!r} does not exist")
+    ds = dataset_load.load_splits(root)
     path = root / "grasps" if (root / "grasps").exists() else root
-    ds = _load_from_disk(path)
     if hasattr(ds, "keys"):  # DatasetDict
         if split not in ds:
             raise ValueError(f"data.split: {split!r} not in {path} (splits: {list(ds.keys())})")
@@ -114,7 +68,7 @@ def load_grasps(data_dir: str | Path, split: str = "train") -> GraspRecords:
             raise ValueError(f"{path}: missing column {col!r}; has {cols}")
     if "instruction" not in cols and "instructions" not in cols:
         raise ValueError(f"{path}: needs an 'instruction' or 'instructions' column; has {cols}")
-    layout = dataset_layout(root)
+    layout = dataset_load.dataset_layout(root)
     if "layout" in cols:
         bad = sorted(set(ds["layout"]) - {layout})
         if bad:

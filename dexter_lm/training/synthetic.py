@@ -9,12 +9,12 @@ plumbing (and gives a learnable mapping: contacts and palm position follow the o
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from dexter_lm.hand.names import CONTACT_LINKS, NUM_JOINTS
+from dexter_lm.io.atomic import atomic_write_json
 
 SHAPES = ("sphere", "box", "cylinder")
 VERBS = ("grasp", "pick up", "hold", "lift", "take")
@@ -42,7 +42,7 @@ def make_synthetic_dataset(
     seed: int = 0,
     val_fraction: float = 0.25,
 ) -> Path:
-    """Write ``out_dir/{grasps,objects,info.json}``; returns ``out_dir``."""
+    """Write ``out_dir/{grasps,objects,meta/info.json}``; returns ``out_dir``."""
     import datasets
 
     rng = np.random.default_rng(seed)
@@ -87,7 +87,7 @@ def make_synthetic_dataset(
     )
     dd.save_to_disk(str(out / "grasps"))
     datasets.Dataset.from_dict(objects).save_to_disk(str(out / "objects"))
-    (out / "info.json").write_text(json.dumps({"layout": "dexter29", "synthetic": True}) + "\n")
+    atomic_write_json(out / "meta" / "info.json", {"layout": "dexter29", "synthetic": True})
     return out
 
 

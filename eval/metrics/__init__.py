@@ -11,53 +11,18 @@ Register a new one with :func:`register`; it is then enabled by default and swit
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from eval.metrics import grasp_level, set_level  # noqa: F401  (importing registers them)
+from eval.metrics.registry import REGISTRY, GraspContext, Metric, register
 
-import numpy as np
-
-
-@dataclass
-class GraspContext:
-    scene: Any  # eval.scene.GraspScene
-    grasp: np.ndarray  # (29,)
-    proximity: Any  # dexter_lm.hand.contact.ProximityResult for this one grasp
-    sim: dict | None  # eval.protocols.run_protocol output, None when not simulated
-    verdict: dict
-
-
-@dataclass(frozen=True)
-class Metric:
-    name: str
-    kind: str  # "grasp" | "set"
-    fn: Callable
-    help: str
-    needs_reference: bool = False
-
-
-REGISTRY: dict[str, Metric] = {}
-
-
-def register(name: str, kind: str, help: str, needs_reference: bool = False):
-    if kind not in ("grasp", "set"):
-        raise ValueError(f"kind: must be 'grasp' or 'set', got {kind!r}")
-
-    def wrap(fn: Callable) -> Callable:
-        REGISTRY[name] = Metric(name, kind, fn, help, needs_reference)
-        return fn
-
-    return wrap
+__all__ = ["REGISTRY", "GraspContext", "Metric", "grasp_metrics", "names", "register", "resolve"]
 
 
 def names(kind: str | None = None) -> tuple[str, ...]:
-    _load()
     return tuple(k for k, m in REGISTRY.items() if kind is None or m.kind == kind)
 
 
 def resolve(enabled: list[str] | None, disabled: list[str] | None) -> tuple[str, ...]:
     """Metric names to run: ``enabled`` (all if None) minus ``disabled``; unknown → ValueError."""
-    _load()
     chosen = list(REGISTRY) if not enabled else list(enabled)
     for name in chosen + list(disabled or []):
         if name not in REGISTRY:
@@ -67,7 +32,6 @@ def resolve(enabled: list[str] | None, disabled: list[str] | None) -> tuple[str,
 
 def grasp_metrics(ctx: GraspContext, enabled: tuple[str, ...] | None) -> dict:
     """Run the enabled per-grasp metrics; each returns a dict of floats merged into one."""
-    _load()
     out: dict = {}
     for name, metric in REGISTRY.items():
         if metric.kind != "grasp" or (enabled is not None and name not in enabled):
@@ -77,8 +41,3 @@ def grasp_metrics(ctx: GraspContext, enabled: tuple[str, ...] | None) -> dict:
         except Exception as err:  # one metric failing must not lose the verdict
             out[f"{name}_error"] = f"{type(err).__name__}: {err}"
     return out
-
-
-def _load() -> None:
-    # importing the modules registers their metrics
-    from eval.metrics import grasp_level, set_level  # noqa: F401

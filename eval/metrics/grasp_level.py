@@ -11,16 +11,13 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD, Q1_CONTACT_DISTANCE
+from dexter_lm.grasp.quality import q1_bench_metric, q1_metric
 from dexter_lm.hand.names import CONTACT_LINKS, FINGERS
-from eval.metrics import GraspContext, register
+from eval.metrics.registry import GraspContext, register
 
 VOXEL = 0.005  # Diffangle-Grasp's 0.5 cm voxels
-Q1_CONTACT_DISTANCE = 0.01  # contacts within 1 cm count for Q1 (DexGYS's script)
-Q1_EDGES = 8
-Q1_FRICTION = 0.6  # the simulator's sliding friction
-Q1_BENCH_FRICTION = 0.3  # DexGraspBench: half its simulator's 0.6
-VALID_Q1_MAX_PENETRATION = 0.005
-CONTACT_THRESHOLD = 0.005
+VALID_Q1_MAX_PENETRATION = 0.005  # m: valid-Q1 counts a grasp's Q1 only when it is this shallow
 
 
 @register("penetration", "grasp", "max hand-into-object depth and hand-hand overlap (mm)")
@@ -101,53 +98,6 @@ def displacement(ctx: GraspContext) -> dict:
         "max_translation_cm": max(r["translation"] for r in dirs) * 100 if dirs else None,
         "max_rotation_deg": max(r["rotation_deg"] for r in dirs) if dirs else None,
     }
-
-
-def q1_metric(points: np.ndarray, normals: np.ndarray, mu: float = Q1_FRICTION,
-              edges: int = Q1_EDGES) -> float:  # fmt: skip
-    """Ferrari–Canny Q1: radius of the largest origin-centred ball in the wrench hull.
-
-    ``normals`` point from the hand into the object (the direction the hand pushes); torques
-    are about the object frame's origin, lever arms in metres. 0 when the hull does not
-    contain the origin or is degenerate (fewer than enough independent contacts).
-    """
-    if len(points) < 2:
-        return 0.0
-    return _wrench_ball(np.asarray(points, np.float64), normals, mu, edges)
-
-
-def q1_bench_metric(points: np.ndarray, normals: np.ndarray, mu: float = Q1_BENCH_FRICTION,
-                    edges: int = Q1_EDGES) -> float:  # fmt: skip
-    """Q1 in DexGraspBench's convention: lever arms from the contacts' centroid, divided by
-    their mean length (so the figure does not depend on the object's size), and friction half
-    the simulator's (it leaves room for error). Comparable with DexGraspBench's Q1 figures
-    (which report 2 - this radius)."""
-    if len(points) < 2:
-        return 0.0
-    r = np.asarray(points, np.float64) - np.mean(points, axis=0)
-    r /= np.linalg.norm(r, axis=1).mean() + 1e-6
-    return _wrench_ball(r, normals, mu, edges)
-
-
-def _wrench_ball(levers: np.ndarray, normals: np.ndarray, mu: float, edges: int) -> float:
-    wrenches = []
-    for p, n in zip(levers, normals):
-        n = n / np.linalg.norm(n)
-        t1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(n, t1)
-        for k in range(edges):
-            a = 2 * np.pi * k / edges
-            f = n + mu * (np.cos(a) * t1 + np.sin(a) * t2)
-            wrenches.append(np.concatenate([f, np.cross(p, f)]))
-    try:
-        hull = ConvexHull(np.asarray(wrenches))
-    except (QhullError, ValueError):
-        return 0.0
-    offsets = hull.equations[:, 6]  # normal·x + offset <= 0 inside: distance of origin = -offset
-    if np.any(offsets > 0):
-        return 0.0
-    return float(np.min(-offsets))
 
 
 @register("q1", "grasp", "Q1 (8-edge cones, contacts within 1 cm), valid-Q1 (0 if pen > 5 mm) "

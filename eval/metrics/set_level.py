@@ -31,7 +31,7 @@ import torch
 from scipy import linalg
 from scipy.spatial.transform import Rotation
 
-from eval.metrics import register
+from eval.metrics.registry import register
 
 COVERAGE_THRESHOLD_CM = 1.0
 EXACT = "donot_use_mm_for_euclid_dist"  # exact zeros for equal clouds

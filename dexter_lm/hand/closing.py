@@ -1,17 +1,20 @@
 """Kinematic closing: each finger walks from its pre-shape towards its closed pose until one of
 its links is within ``touch`` of the object, would penetrate, or meets another finger.
 
-Closing in simulation against a pinned object lets fingers bounce back to 3–5 mm; closing
-kinematically and validating afterwards in simulation is what worked (DESIGN.md).
+Why kinematic: closed in simulation against a pinned object, fingers bounce back to a few
+millimetres off the surface; closed kinematically (MuJoCo's distances, no dynamics) they stop
+within ``touch`` of it, and the simulator judges the closed grasp afterwards.
+
+Both the data engine (grasp synthesis) and refinement close fingers this way.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from data_prep.synth.templates import GraspTemplate
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
+from dexter_lm.hand.templates import GraspTemplate
 
 FINGER_JOINTS = {
     "ff": slice(7, 11),

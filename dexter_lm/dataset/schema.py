@@ -1,31 +1,37 @@
-"""The dataset's on-disk schema (HF ``datasets``), shared by the builder and the loader.
+"""The dataset's on-disk schema (HF ``datasets``): the one description of it.
 
-Layout of a dataset folder::
+The data engine writes it (``data_prep.dataset.build``), the trainer and every driver read it
+(:mod:`dexter_lm.dataset.load`). Layout of a dataset folder::
 
     DIR/
       grasps/            DatasetDict (save_to_disk), splits train, seen_val, unseen_obj,
-                         unseen_grasp, unseen_both — one row per grasp (GRASP_FEATURES)
+                         unseen_grasp, unseen_both — one row per grasp (GRASP_FEATURES);
+                         or a single Dataset, read as the split "train"
       objects/           Dataset, one row per object instance (OBJECT_FEATURES), stored once
       tokenizer/         grasp_tokenizer.json fitted on train (dexter_lm.tokenizer), if any
-      meta/info.json     schema version, layout, counts, build parameters
+      meta/info.json     schema version, layout (default dexter29), counts, build parameters
       meta/stats.json    normalization statistics of the train split
-      info.json          copy of meta/info.json (the trainer reads the layout from here)
       README.md          dataset card
 
 Row fields: ``object_id`` names the object *instance* (object × scale, see
-:func:`data_prep.dataset.objects.instance_id`) whose cloud is in ``objects/``;
+:func:`dexter_lm.dataset.objects.instance_id`) whose cloud is in ``objects/``;
 ``base_object_id`` the source object (held-out objects are chosen by it). ``grasp``,
 ``pregrasp``, ``squeeze`` are in ``layout`` (object frame); ``contacts`` one point per
-contacting link (tokenizer input), ``contact_points`` every witness point per link (DextER's
-Figure 5 format); ``instructions`` all instruction texts with ``instruction_levels`` alongside
-(0 = from the source dataset, 1 = physical, 2 = functional) and ``instruction`` the first.
+contacting link (tokenizer input; may be empty, ``point`` may be null: link only),
+``contact_points`` every witness point per link (DextER's Figure 5 format); ``instructions``
+all instruction texts with ``instruction_levels`` alongside (0 = from the source dataset,
+1 = physical, 2 = functional) and ``instruction`` the first.
+
+What training needs of it (a hand-made dataset may carry only this): grasp rows with
+``object_id``, ``grasp`` and ``instruction`` or ``instructions`` (``contacts`` optional), and
+object rows with ``object_id`` and ``points``; every other column is optional there.
 """
 
 from __future__ import annotations
 
 from datasets import Features, Sequence, Value
 
-SCHEMA_VERSION = "1"
+from dexter_lm.dataset.load import SCHEMA_VERSION  # noqa: F401  (the version of this schema)
 
 _XYZ64 = Sequence(Value("float64"), length=3)
 _XYZ32 = Sequence(Value("float32"), length=3)

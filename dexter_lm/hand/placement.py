@@ -3,24 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from dexter_lm.grasp.rotation import matrix_to_quat
+from dexter_lm.grasp.rotation import matrix_to_quat, rotation_about, rotation_taking
 
 PALM_FACE = np.array([-0.008, -0.0111, 0.05])  # on the palm face, away from the thumb base
 # (the thumb base stands 1 cm out of the palm face: aiming the palm centre at a convex surface
 # puts the thumb base into it)
 PALM_NORMAL = np.array([0.0, -1.0, 0.0])  # out of the palm, the side the fingers curl to
-
-
-def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A rotation matrix R with R a = b (unit vectors)."""
-    rot, _ = Rotation.align_vectors(b[None], a[None])
-    return rot.as_matrix()
-
-
-def _about(axis: np.ndarray, angle: float) -> np.ndarray:
-    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
 
 
 def palm_placement(
@@ -29,7 +18,7 @@ def palm_placement(
     """Palm face centre at ``point + standoff·normal``, palm normal along ``-normal``, rolled
     by ``roll`` about it → (translation (3,), quat wxyz (4,))."""
     n = normal / np.linalg.norm(normal)
-    rot = _about(-n, roll) @ _rotation_taking(PALM_NORMAL, -n)
+    rot = rotation_about(-n, roll) @ rotation_taking(PALM_NORMAL, -n)
     translation = point + standoff * n - rot @ PALM_FACE
     return translation, matrix_to_quat(rot)
 
@@ -43,7 +32,7 @@ def roll_aligning(normal: np.ndarray, axis: np.ndarray) -> float | None:
     if np.linalg.norm(a) < 0.3 * np.linalg.norm(axis):
         return None
     a /= np.linalg.norm(a)
-    x0 = _rotation_taking(PALM_NORMAL, -n) @ np.array([1.0, 0.0, 0.0])
+    x0 = rotation_taking(PALM_NORMAL, -n) @ np.array([1.0, 0.0, 0.0])
     return float(np.arctan2(np.cross(x0, a) @ -n, x0 @ a))
 
 
@@ -62,7 +51,7 @@ def pinch_placement(
     grasp with the back of the hand)."""
     hand_axis = finger_tip - thumb_tip
     obj_axis = p_finger - p_thumb
-    base = _rotation_taking(
+    base = rotation_taking(
         hand_axis / np.linalg.norm(hand_axis), obj_axis / np.linalg.norm(obj_axis)
     )
     mid_hand = (thumb_tip + finger_tip) / 2
@@ -71,7 +60,7 @@ def pinch_placement(
     to_centre = centroid - mid_obj
     scores, rots = [], []
     for a in angles:
-        rot = _about(obj_axis, a) @ base
+        rot = rotation_about(obj_axis, a) @ base
         scores.append(float((rot @ PALM_NORMAL) @ to_centre))
         rots.append(rot)
     order = np.argsort(scores)[::-1]

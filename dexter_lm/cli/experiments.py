@@ -16,14 +16,31 @@ growing with distance, lateral 1 mm), and the real DexGraspNet objects as extra 
 
 from __future__ import annotations
 
+import functools
 import json
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
 
+from data_prep.dataset import load_grasp_dataset
+from data_prep.dataset.objects import cloud_from_mesh
+from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
+from dexter_lm.hand.kinematics import HandKinematics
+from dexter_lm.hand.model import ShadowHand
+from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.hand.surface import link_point_distance
+from dexter_lm.io.atomic import atomic_write_text
+from dexter_lm.io.dexgraspnet import import_dexgraspnet
+from dexter_lm.refinement import GraspRefiner
+from eval.api import evaluate_grasps
 
 SPLITS = ("unseen_obj", "unseen_grasp", "unseen_both")
 METRICS = ["penetration", "q1", "contact", "diversity", "chamfer"]
@@ -32,8 +49,6 @@ METRICS = ["penetration", "q1", "contact", "diversity", "chamfer"]
 # --------------------------------------------------------------------------- clouds
 def hidden_point_removal(points: np.ndarray, camera: np.ndarray, radius_factor: float = 100.0):
     """Indices of the points visible from ``camera`` (Katz et al. 2007, spherical flipping)."""
-    from scipy.spatial import ConvexHull
-
     p = points - camera
     norm = np.linalg.norm(p, axis=1, keepdims=True)
     radius = norm.max() * radius_factor
@@ -74,17 +89,6 @@ def partial_noisy_cloud(
 
 
 # --------------------------------------------------------------------------- methods
-def _load_model(path: Path):
-    from dexter_lm.cli.generate_cmd import resolve_model_dir
-    from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
-
-    model_dir = resolve_model_dir(path)
-    return (
-        DexterForGraspGeneration.from_pretrained(model_dir).eval(),
-        DexterProcessor.from_pretrained(model_dir),
-    )
-
-
 def _rows(split, n: int, seed: int) -> list[dict]:
     idx = np.random.default_rng(seed).permutation(len(split))[:n]
     return [split[int(i)] for i in sorted(idx)]
@@ -105,6 +109,25 @@ def _table(rows: list[dict], qpos: np.ndarray, objects, source: str, contacts=No
     )
 
 
+class ObjectCache:
+    """Each dataset object's :class:`GraspObject` (cloud, normals, convex pieces and their
+    compiled proximity), built once per run."""
+
+    def __init__(self, objects) -> None:
+        self.objects = objects
+        self._cache: dict[str, GraspObject] = {}
+
+    def __call__(self, object_id: str) -> GraspObject:
+        if object_id not in self._cache:
+            obj = self.objects[object_id]
+            self._cache[object_id] = GraspObject(
+                np.asarray(obj.points, np.float64),
+                normals=obj.normals,
+                pieces=load_convex_pieces(obj.mesh_path, obj.scale),
+            )
+        return self._cache[object_id]
+
+
 def generate_for_rows(
     model,
     processor,
@@ -115,63 +138,33 @@ def generate_for_rows(
     clouds=None,
     seed: int = 0,
     temperature: float = 1.0,
-    refiner=None,
+    refiner: GraspRefiner | None = None,
     candidates: int = 1,
+    cache: ObjectCache | None = None,
 ) -> tuple[np.ndarray, list, dict]:
-    """One grasp per row (its instruction, optionally its first ``steer_k`` contacts).
+    """One grasp per row (its instruction, optionally its first ``steer_k`` contacts), through
+    the generation pipeline (:func:`~dexter_lm.generation.pipeline.generate_grasps`).
 
-    With a :class:`~dexter_lm.generation.refine.GraspRefiner`, each grasp is refined: fitted
-    on the cloud, then settled on the object's convex pieces (full clouds only: a partial
-    cloud stands for a robot that has no mesh). With ``candidates`` > 1 (refined, full
-    clouds), that many are sampled per row and the best by
-    :func:`~dexter_lm.generation.rank.grasp_scores` is kept.
+    With a ``refiner``, each grasp is refined: fitted on the cloud, then settled on the
+    object's convex pieces (full clouds only: a partial cloud stands for a robot that has no
+    mesh). With ``candidates`` > 1 (refined, full clouds), that many are sampled per row and
+    the best by :func:`~dexter_lm.grasp.quality.grasp_scores` is kept.
     """
-    from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.generation.refine import refine_prediction
-
+    cache = cache or ObjectCache(objects)
     qpos, contacts, parse = [], [], {"sequences": 0, "parsed": 0}
-    pieces_cache: dict = {}
     for i, r in enumerate(rows):
-        obj = objects[r["object_id"]]
-        points = obj.points if clouds is None else clouds[i]
+        full = cache(r["object_id"])
+        obj = full if clouds is None else GraspObject(np.asarray(clouds[i], np.float64))
         steer = [(c["link"], np.asarray(c["point"])) for c in (r["contacts"] or [])[:steer_k]]
-        pred = predict_grasps(
-            model,
-            processor,
-            np.asarray(points, np.float64),
-            r["instruction"],
-            contacts=steer or None,
-            num_samples=candidates if refiner is not None and clouds is None else 1,
+        options = GenerationOptions(
+            num_samples=1,
+            candidates=candidates if refiner is not None and clouds is None else 1,
+            refine=refiner is not None,
             temperature=temperature,
             seed=seed + i,
         )
-        if refiner is not None:
-            pieces = None
-            if clouds is None:
-                from dexter_lm.geometry.convex_obj import load_convex_pieces
-
-                key = (obj.mesh_path, obj.scale)
-                if key not in pieces_cache:
-                    pieces_cache[key] = load_convex_pieces(obj.mesh_path, obj.scale)
-                pieces = pieces_cache[key]
-            pred = refine_prediction(
-                pred,
-                np.asarray(points, np.float64),
-                normals=obj.normals if clouds is None else None,
-                pieces=pieces,
-                steered=len(steer),
-                refiner=refiner,
-                seed=seed + i,
-                polish=len(pred.grasps) == 1,
-            )
-            if len(pred.grasps) > 1:
-                from dexter_lm.generation.rank import keep_best
-                from dexter_lm.hand.contact import HandObjectProximity
-
-                if ("prox",) + key not in pieces_cache:
-                    pieces_cache[("prox",) + key] = HandObjectProximity(pieces)
-                prox = pieces_cache[("prox",) + key]
-                pred = keep_best(pred, prox, len(pred.grasps), None if steer else refiner)
+        pred = generate_grasps(model, processor, obj, r["instruction"], steer or None, options,
+                               refiner).grasps  # fmt: skip
         qpos.append(pred.grasps.qpos[0])
         contacts.append(pred.contacts[0])
         parse["sequences"] += pred.stats["sampled"]
@@ -180,26 +173,28 @@ def generate_for_rows(
 
 
 def _cloud_chamfer(a: np.ndarray, b: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
     return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
-def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1, refiner=None) -> np.ndarray:
+def retrieval(
+    rows,
+    train,
+    objects,
+    seed: int = 0,
+    candidates: int = 1,
+    refiner: GraspRefiner | None = None,
+    cache: ObjectCache | None = None,
+) -> np.ndarray:
     """Per row: a training grasp of the training object whose cloud is closest (same grasp
     type when that object has one). With ``candidates`` > 1, that many of its grasps are
-    drawn and the best on the row's object by :func:`~dexter_lm.generation.rank.grasp_scores`
+    drawn and the best on the row's object by :func:`~dexter_lm.grasp.quality.grasp_scores`
     is kept (the baseline ranked as the model's samples are). With a
-    :class:`~dexter_lm.generation.refine.GraspRefiner`, the drawn grasps are settled on the
+    :class:`~dexter_lm.refinement.GraspRefiner`, the drawn grasps are settled on the
     row's object before the ranking and the kept one is polished, as the model's refined
     samples are (there is no cloud fit: a training grasp has no contacts on this object).
     The same ``seed`` draws the same grasps with or without ``refiner``."""
-    from dexter_lm.generation.rank import grasp_scores
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from dexter_lm.hand.contact import HandObjectProximity
-
+    cache = cache or ObjectCache(objects)
     rng = np.random.default_rng(seed)
-    proximities: dict = {}
     by_obj: dict[str, list[int]] = {}
     for i, oid in enumerate(train["object_id"]):
         by_obj.setdefault(oid, []).append(i)
@@ -220,11 +215,7 @@ def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1, refiner=
         if candidates == 1 and refiner is None:
             out.append(qs[0])
             continue
-        obj = objects[r["object_id"]]
-        key = (obj.mesh_path, obj.scale)
-        if key not in proximities:
-            proximities[key] = HandObjectProximity(load_convex_pieces(obj.mesh_path, obj.scale))
-        prox = proximities[key]
+        prox = cache(r["object_id"]).proximity
         if refiner is not None:
             qs = refiner.settle(qs, prox)
         best = qs[int(np.argmax(grasp_scores(qs, prox)))] if len(qs) > 1 else qs[0]
@@ -236,8 +227,6 @@ def retrieval(rows, train, objects, seed: int = 0, candidates: int = 1, refiner=
 
 # --------------------------------------------------------------------------- judging
 def judge(table: GraspTable, out_dir: Path, protocol: str, workers: int, reference=None) -> dict:
-    from eval.api import evaluate_grasps
-
     info = evaluate_grasps(
         table, protocol, workers=workers, out_dir=out_dir, metrics=METRICS, reference=reference
     )
@@ -267,11 +256,6 @@ def steered_distances(rows, qpos: np.ndarray, k: int) -> list[float]:
     """Distance (m) of each steered link's collision surface to its requested point, exact on
     the link's capsules and boxes (nearest surface samples overstate it on the palm, whose 64
     samples lie ~2 cm apart)."""
-    from dexter_lm.hand.kinematics import HandKinematics
-    from dexter_lm.hand.model import ShadowHand
-    from dexter_lm.hand.names import CONTACT_LINKS
-    from dexter_lm.hand.surface import link_point_distance
-
     kin, hand = HandKinematics(), ShadowHand()
     qpos = np.atleast_2d(qpos)
     out = []
@@ -300,67 +284,69 @@ def run_results(
     temperature: float = 1.0,
     refine: bool = True,
     candidates: int = 4,
+    docs: Path | None = None,
+    readme: Path | None = None,
+    command: str | None = None,
 ) -> dict:
-    from data_prep.dataset import load_grasp_dataset
-
+    """Every table of docs/results.md; ``docs`` writes that page, ``readme`` updates the
+    README's headline block, ``command`` is recorded as the command that made them."""
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     splits, objects = load_grasp_dataset(data_dir)
-    model, processor = _load_model(model_path)
-    woer = _load_model(woer_path) if woer_path else None
-    refiner = None
-    if refine:
-        from dexter_lm.generation.refine import GraspRefiner
-
-        refiner = GraspRefiner()
+    model, processor, _ = load_model(model_path)
+    woer = load_model(woer_path)[:2] if woer_path else None
+    refiner = GraspRefiner() if refine else None
+    cache = ObjectCache(objects)
+    gen = functools.partial(generate_for_rows, cache=cache)
+    retrieve = functools.partial(retrieval, cache=cache)
     results: dict = {"methods": {}, "steering": {}, "robustness": {}, "dexgraspnet": {}}
+    results["command"] = command
+    results["setup"] = {"per_split": per_split, "gravity_per_split": gravity_per_split,
+                        "steer_rows": steer_rows, "robust_rows": robust_rows, "seed": seed,
+                        "candidates": candidates, "refine": refine}  # fmt: skip
     for split in SPLITS:
         if split not in splits or len(splits[split]) == 0:
             continue
         rows = _rows(splits[split], per_split, seed)
         ref = _table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
         methods: dict[str, tuple[np.ndarray, dict | None]] = {}
-        q, _, parse = generate_for_rows(
-            model, processor, rows, objects, seed=seed, temperature=temperature
-        )
+        q, _, parse = gen(model, processor, rows, objects, seed=seed, temperature=temperature)
         methods["model"] = (q, parse)
         if refiner is not None:
-            q, _, parse = generate_for_rows(
+            q, _, parse = gen(
                 model, processor, rows, objects, seed=seed, temperature=temperature,
                 refiner=refiner,
             )  # fmt: skip
             methods["model + refine"] = (q, parse)
             if candidates > 1:
-                q, _, parse = generate_for_rows(
+                q, _, parse = gen(
                     model, processor, rows, objects, seed=seed, temperature=temperature,
                     refiner=refiner, candidates=candidates,
                 )  # fmt: skip
                 methods["model + refine + rank"] = (q, parse)
         if woer is not None:
-            q, _, parse = generate_for_rows(
-                *woer, rows, objects, seed=seed, temperature=temperature
-            )
+            q, _, parse = gen(*woer, rows, objects, seed=seed, temperature=temperature)
             methods["w/o ER"] = (q, parse)
             if refiner is not None:
-                q, _, parse = generate_for_rows(
+                q, _, parse = gen(
                     *woer, rows, objects, seed=seed, temperature=temperature, refiner=refiner
                 )
                 methods["w/o ER + refine"] = (q, parse)
                 if candidates > 1:
-                    q, _, parse = generate_for_rows(
+                    q, _, parse = gen(
                         *woer, rows, objects, seed=seed, temperature=temperature,
                         refiner=refiner, candidates=candidates,
                     )  # fmt: skip
                     methods["w/o ER + refine + rank"] = (q, parse)
-        methods["retrieval"] = (retrieval(rows, splits["train"], objects, seed), None)
+        methods["retrieval"] = (retrieve(rows, splits["train"], objects, seed), None)
         if candidates > 1:
-            ranked = retrieval(rows, splits["train"], objects, seed, candidates=candidates)
+            ranked = retrieve(rows, splits["train"], objects, seed, candidates=candidates)
             methods["retrieval + rank"] = (ranked, None)
         if refiner is not None:
-            q = retrieval(rows, splits["train"], objects, seed, refiner=refiner)
+            q = retrieve(rows, splits["train"], objects, seed, refiner=refiner)
             methods["retrieval + refine"] = (q, None)
             if candidates > 1:
-                q = retrieval(
+                q = retrieve(
                     rows, splits["train"], objects, seed, candidates=candidates, refiner=refiner
                 )
                 methods["retrieval + refine + rank"] = (q, None)
@@ -389,7 +375,7 @@ def run_results(
                     continue
                 key = f"steer_{k}{tag}"
                 try:
-                    q, _, parse = generate_for_rows(
+                    q, _, parse = gen(
                         model, processor, rows, objects, steer_k=k, seed=seed,
                         temperature=temperature, refiner=ref_with,
                     )  # fmt: skip
@@ -407,7 +393,7 @@ def run_results(
                 entry = _summary(force, None, parse)
                 if d:
                     entry["steered_link_dist_mm_median"] = 1e3 * float(np.median(d))
-                    entry["steered_within_1cm"] = float(np.mean(np.asarray(d) < 0.01))
+                    entry["steered_within_1cm"] = float(np.mean(np.asarray(d) < STEER_WITHIN))
                 results["steering"][key] = entry
                 print(f"steer {k}{tag}: {entry}", flush=True)
     # robustness: partial + noisy clouds vs full, zero-shot
@@ -425,7 +411,7 @@ def run_results(
             variants += [("full+refine", full_points, refiner), ("partial_noisy+refine", clouds,
                                                                  refiner)]  # fmt: skip
         for name, cl, ref_with in variants:
-            q, _, parse = generate_for_rows(
+            q, _, parse = gen(
                 model, processor, rows, objects, clouds=cl, seed=seed, temperature=temperature,
                 refiner=ref_with,
             )  # fmt: skip
@@ -445,8 +431,12 @@ def run_results(
         print(f"dexgraspnet: {results['dexgraspnet']}", flush=True)
     results["temperature"] = temperature
     results["seconds"] = time.perf_counter() - t0
-    (out / "results.json").write_text(json.dumps(results, indent=1, default=float))
-    (out / "results.md").write_text(results_markdown(results))
+    atomic_write_text(out / "results.json", json.dumps(results, indent=1, default=float))
+    atomic_write_text(out / "results.md", results_markdown(results))
+    if docs is not None:
+        atomic_write_text(docs, results_page(results))
+    if readme is not None:
+        update_readme(readme, results)
     return results
 
 
@@ -461,13 +451,8 @@ def _dexgraspnet_objects(
     temperature: float = 1.0,
     refiner=None,
 ) -> dict:
-    """The real DexGraspNet objects, at their most common scale, as extra unseen objects."""
-    from collections import Counter
-
-    from data_prep.dataset.objects import cloud_from_mesh
-    from dexter_lm.generation.predict import predict_grasps
-    from dexter_lm.io.dexgraspnet import import_dexgraspnet
-
+    """The real DexGraspNet objects, at their most common scale, as extra unseen objects:
+    ``samples`` grasps each for "Pick up the …", raw and (with ``refiner``) refined."""
     table = import_dexgraspnet(src)
     res = {}
     for oid in sorted(set(table.object_id)):
@@ -476,19 +461,16 @@ def _dexgraspnet_objects(
         path = table.object_path[rows[0]]
         cat = table.category[rows[0]]
         points = np.asarray(cloud_from_mesh(oid, cat, path, scale, 10000, seed).points, np.float64)
-        pred = predict_grasps(
-            model, processor, points, f"Pick up the {cat}.", num_samples=samples, seed=seed
+        obj = GraspObject(points, pieces=load_convex_pieces(path, scale))
+        options = GenerationOptions(
+            num_samples=samples, refine=refiner is not None, temperature=temperature, seed=seed
         )
+        result = generate_grasps(model, processor, obj, f"Pick up the {cat}.", None, options,
+                                 refiner)  # fmt: skip
         res[oid] = {"scale": scale}
-        variants = [("", pred)]
+        variants = [("", result.raw)]
         if refiner is not None:
-            from dexter_lm.generation.refine import refine_prediction
-            from dexter_lm.geometry.convex_obj import load_convex_pieces
-
-            pieces = load_convex_pieces(path, scale)
-            variants.append(
-                ("refine", refine_prediction(pred, points, pieces=pieces, refiner=refiner))
-            )
+            variants.append(("refine", result.grasps))
         for tag, p in variants:
             gen = GraspTable(
                 grasps=p.grasps,
@@ -592,3 +574,62 @@ def results_markdown(results: dict) -> str:
         lines.append("")
     lines.append(f"Regenerated in {results.get('seconds', 0) / 60:.0f} min by `dexter results`.")
     return "\n".join(lines) + "\n"
+
+
+HEADLINE_ROWS = ("model", "model + refine", "model + refine + rank", "w/o ER",
+                 "w/o ER + refine + rank", "retrieval", "retrieval + refine + rank")  # fmt: skip
+HEADLINE_BEGIN = "<!-- dexter results: headline (written by `dexter results --readme`) -->"
+HEADLINE_END = "<!-- end of headline -->"
+
+
+def headline_table(results: dict) -> str:
+    """Force-protocol success of the main methods on each held-out split: the README's one
+    table."""
+    splits = [s for s in SPLITS if s in results["methods"]]
+    lines = ["| method | " + " | ".join(splits) + " |", "|---|" + "---|" * len(splits)]
+    for name in HEADLINE_ROWS:
+        cells = []
+        for split in splits:
+            s = results["methods"][split].get(name)
+            cells.append("–" if s is None else f"{_fmt(s['success_force'], True)} (n={s['n']})")
+        if any(c != "–" for c in cells):
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def update_readme(path: Path, results: dict) -> None:
+    """Replace the headline block of ``path`` (between the two marker comments)."""
+    text = path.read_text(encoding="utf-8")
+    if HEADLINE_BEGIN not in text or HEADLINE_END not in text:
+        raise ValueError(f"--readme: {str(path)!r} has no headline markers ({HEADLINE_BEGIN!r})")
+    head, rest = text.split(HEADLINE_BEGIN, 1)
+    _, tail = rest.split(HEADLINE_END, 1)
+    block = f"{HEADLINE_BEGIN}\n{headline_table(results)}{HEADLINE_END}"
+    atomic_write_text(path, head + block + tail)
+
+
+def results_page(results: dict) -> str:
+    """The docs page of the results: what was run, then every table."""
+    setup = results.get("setup", {})
+    lines = [
+        "# Results",
+        "",
+        "Written by `dexter results`; rerun it to regenerate this page, never edit it by hand.",
+        "",
+    ]
+    if results.get("command"):
+        lines += ["```bash", results["command"], "```", ""]
+    if setup:
+        lines += [
+            f"Held-out rows: {setup.get('per_split')} per split (all of a split when it has "
+            f"fewer), one sample each at temperature {results.get('temperature')}; the "
+            f"`+ rank` rows keep the best of {setup.get('candidates')} refined samples by the "
+            "Q1 of their settled contacts (no simulation). Force protocol for every row, "
+            f"gravity for the first {setup.get('gravity_per_split')} of each split; seed "
+            f"{setup.get('seed')}. Methods, protocols and metrics: docs/evaluation.md; "
+            "refinement and ranking: docs/refinement.md.",
+            "",
+        ]
+    lines += ["## Headline (force protocol, all six directions)", "", headline_table(results)]
+    lines += ["## Every table", "", results_markdown(results)]
+    return "\n".join(lines)

@@ -1,0 +1,95 @@
+"""``dexter results``: regenerate the results tables (docs/results.md, the README's headline)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+DESCRIPTION = """Regenerate the results on a dataset built by the data engine: the model against
+its w/o-ER ablation, a nearest-neighbour retrieval baseline and the dataset's own grasps on the
+held-out splits (unseen_obj, unseen_grasp, unseen_both), steering Steer-0 … Steer-5,
+robustness to partial + noisy clouds, and the real DexGraspNet objects.
+
+Each model row also comes refined ("+ refine": fitted to its contacts on the cloud, settled and
+closed on the object's convex pieces, polished; docs/refinement.md) unless --no-refine, and
+ranked ("+ refine + rank": --candidates refined samples per row, the best kept by the Q1 of its
+settled contacts, no simulation) unless --candidates 1.
+
+Writes OUT/results.md (the tables) and OUT/results.json; --docs FILE writes the docs page
+(docs/results.md in this repository) and --readme FILE updates the README's headline table, so
+no figure is ever copied by hand. Judged grasps are kept per method under OUT, so a rerun
+resumes; verdicts are reused only for unchanged grasps.
+
+Example:
+  dexter results --data runs/data/dataset --model runs/model --woer runs/model_woer \
+      --out runs/results --docs docs/results.md --readme README.md
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, type=Path, help="dataset folder")
+    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument("--woer", type=Path, default=None, help="w/o-ER model for the ablation")
+    parser.add_argument("--out", required=True, type=Path)
+    parser.add_argument("--per-split", type=int, default=30, help="held-out rows per split")
+    parser.add_argument("--gravity-per-split", type=int, default=15)
+    parser.add_argument("--steer-rows", type=int, default=15)
+    parser.add_argument("--robust-rows", type=int, default=20)
+    parser.add_argument("--dexgraspnet", type=Path, default=None, help="DexGraspNet sample dir")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--temperature", type=float, default=1.0, help="sampling, all methods")
+    parser.add_argument(
+        "--no-refine", action="store_true", help="skip the refined rows (faster; raw model only)"
+    )
+    parser.add_argument(
+        "--candidates",
+        type=int,
+        default=4,
+        help="refined samples per row for the '+ rank' rows, the best kept (1: no such rows)",
+    )
+    parser.add_argument("--docs", type=Path, default=None, help="also write this docs page")
+    parser.add_argument(
+        "--readme", type=Path, default=None, help="update this README's headline table"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import shlex
+    import sys
+
+    for name in ("per_split", "gravity_per_split", "steer_rows", "robust_rows", "workers",
+                 "candidates"):  # fmt: skip
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if not args.data.is_dir():
+        raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder")
+    if args.readme is not None:
+        from dexter_lm.cli.experiments import HEADLINE_BEGIN
+
+        if not args.readme.is_file() or HEADLINE_BEGIN not in args.readme.read_text():
+            raise ValueError(f"--readme: {str(args.readme)!r} has no headline markers")
+    from dexter_lm.cli.experiments import run_results
+
+    results = run_results(
+        args.data,
+        args.model,
+        args.out,
+        woer_path=args.woer,
+        per_split=args.per_split,
+        gravity_per_split=args.gravity_per_split,
+        steer_rows=args.steer_rows,
+        robust_rows=args.robust_rows,
+        dexgraspnet=args.dexgraspnet,
+        workers=args.workers,
+        seed=args.seed,
+        temperature=args.temperature,
+        refine=not args.no_refine,
+        candidates=args.candidates,
+        docs=args.docs,
+        readme=args.readme,
+        command="dexter " + shlex.join(sys.argv[1:]),
+    )
+    print((args.out / "results.md").read_text())
+    print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")
+    return 0

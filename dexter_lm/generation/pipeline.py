@@ -1,0 +1,168 @@
+"""The generation pipeline: sample → refine → rank → polish, in one place.
+
+Every caller (``dexter generate``, ``dexter demo``, ``dexter results``, the Python API) goes
+through :func:`generate_grasps`, so the rules live here once:
+
+- the model samples ``num_samples × candidates`` grasps (steering contacts forced);
+- with ``refine``, each is fitted to its contacts on the cloud and, when the object's convex
+  pieces are known, settled on the exact geometry;
+- with ``candidates`` > 1 (refinement and pieces needed), the best of each group of
+  ``candidates`` consecutive samples is kept by the Q1 of its settled contacts;
+- an unsteered grasp on a mesh is polished, after the ranking when there is one (polishing
+  raises the score the ranking reads, so ranking polished grasps would favour the polished);
+  steered grasps are never polished (moving the palm would carry their links off their points).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
+from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
+from dexter_lm.refinement import GraspRefiner, keep_best, refine_prediction
+
+Pieces = list[tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class GraspObject:
+    """One object as generation sees it, in its own frame (metres): the surface ``points``
+    (P, 3), optionally their unit ``normals`` (estimated when needed and not given) and the
+    convex ``pieces`` the simulator collides (without them refinement is the cloud fit only
+    and nothing can be ranked)."""
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    pieces: Pieces | None = None
+    _proximity: HandObjectProximity | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self.points = np.asarray(self.points, dtype=np.float64)
+
+    @property
+    def proximity(self) -> HandObjectProximity | None:
+        """MuJoCo distances between the hand and the pieces, compiled once per object."""
+        if self._proximity is None and self.pieces:
+            self._proximity = HandObjectProximity(self.pieces)
+        return self._proximity
+
+
+@dataclass(frozen=True)
+class GenerationOptions:
+    num_samples: int = 8  # grasps returned
+    candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
+    refine: bool = True
+    temperature: float = 1.0
+    top_p: float = 1.0
+    seed: int = 0  # sampling and refinement
+    batch_size: int = 32
+    constrained: bool = True  # grammar-constrained decoding
+    num_threads: int | None = None  # sampling threads (None: automatic)
+    # with candidates > 1, also return the first candidate of each group refined as a
+    # one-sample run would refine it (the like-for-like row beside the ranked one)
+    keep_first: bool = False
+
+    def __post_init__(self) -> None:
+        if self.num_samples < 1:
+            raise ValueError(f"num_samples: must be >= 1, got {self.num_samples}")
+        if self.candidates < 1:
+            raise ValueError(f"candidates: must be >= 1, got {self.candidates}")
+        if self.candidates > 1 and not self.refine:
+            raise ValueError("candidates: ranking scores refined grasps; turn refinement on")
+
+
+@dataclass
+class GenerationResult:
+    grasps: GraspPrediction  # what the caller asked for: refined, ranked, polished as set
+    raw: GraspPrediction  # the model's own samples (every candidate)
+    first: GraspPrediction | None = None  # with keep_first: first of each group, refined
+    seconds: dict[str, float] = field(default_factory=dict)  # sample, refine
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return self.grasps.stats
+
+
+def _take(pred: GraspPrediction, index) -> GraspPrediction:
+    idx = np.arange(len(pred.grasps))[index]
+    return replace(
+        pred,
+        grasps=Grasp(pred.grasps.qpos[idx]),
+        actions=pred.actions[idx],
+        contacts=[pred.contacts[i] for i in idx],
+        token_ids=[pred.token_ids[i] for i in idx],
+        raw_grasps=None if pred.raw_grasps is None else Grasp(pred.raw_grasps.qpos[idx]),
+    )
+
+
+def generate_grasps(
+    model: DexterForGraspGeneration,
+    processor: DexterProcessor,
+    obj: GraspObject,
+    instruction: str,
+    contacts: Any = None,
+    options: GenerationOptions = GenerationOptions(),
+    refiner: GraspRefiner | None = None,
+) -> GenerationResult:
+    """Grasps of ``obj`` for ``instruction``, steered by ``contacts`` (strings
+    ``"link[@x,y,z]"`` or (link, xyz | None) pairs, object frame), as ``options`` say.
+    ``refiner`` is reused when given (building one compiles the hand model)."""
+    o = options
+    steer = parse_contacts(contacts)
+    C = o.candidates
+    if C > 1 and not obj.pieces:
+        raise ValueError("candidates: ranking needs the object's convex pieces (a mesh): it "
+                         "scores the settled contacts on the exact geometry")  # fmt: skip
+    t0 = time.perf_counter()
+    raw = predict_grasps(
+        model,
+        processor,
+        obj.points,
+        instruction,
+        contacts=steer or None,
+        num_samples=o.num_samples * C,
+        temperature=o.temperature,
+        top_p=o.top_p,
+        batch_size=o.batch_size,
+        constrained=o.constrained,
+        seed=o.seed,
+        num_threads=o.num_threads,
+    )
+    seconds = {"sample": time.perf_counter() - t0}
+    if not o.refine or len(raw.grasps) == 0:
+        return GenerationResult(raw, raw, seconds=seconds)
+    refiner = refiner or GraspRefiner()
+    t1 = time.perf_counter()
+    proximity = obj.proximity
+    pred = refine_prediction(
+        raw,
+        obj.points,
+        normals=obj.normals,
+        proximity=proximity,
+        steered=len(steer),
+        refiner=refiner,
+        seed=o.seed,
+        polish=C == 1,
+    )
+    first = None
+    if C > 1:
+        n = len(pred.grasps)
+        whole = n - n % C  # unparsed samples (unconstrained decoding) leave a rest
+        if whole == 0:
+            raise ValueError(f"candidates: only {n} samples parsed, fewer than a group of {C}")
+        if whole < n:
+            pred = _take(pred, slice(0, whole))
+        if o.keep_first:
+            first = _take(pred, slice(None, None, C))
+            if not steer:
+                q, _ = refiner.polish(first.grasps.qpos, proximity)
+                first = replace(first, grasps=Grasp(q))
+        pred = keep_best(pred, proximity, C, polish_with=None if steer else refiner)
+    seconds["refine"] = time.perf_counter() - t1
+    return GenerationResult(pred, raw, first, seconds)

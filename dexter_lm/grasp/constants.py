@@ -1,0 +1,35 @@
+"""Numbers that several layers must agree on, defined once.
+
+The data engine annotates contacts, the evaluator counts them and judges penetration, and
+refinement and ranking score grasps: each reads these values from here, so that a grasp counted
+as touching, or rejected as too deep, means the same thing everywhere.
+"""
+
+from __future__ import annotations
+
+from dexter_lm.hand.names import NUM_JOINTS
+
+# palm position (3) + palm quaternion wxyz (4) + the 22 joints: a dexter29 pose, which is also
+# MuJoCo's qpos of the generated hand
+POSE_DIM = 7 + NUM_JOINTS
+
+# m: a hand link this close to the object (signed distance between its collision geoms and the
+# object's convex pieces) is in contact. DexGraspNet-style checks count contacts within 5 mm,
+# and a grasp's links rest a millimetre or two off the surface after closing.
+CONTACT_THRESHOLD = 0.005
+
+# m: contacts this close count for the force-closure score Q1 (one contact per link), as in
+# DexGYS's Q1 script; wider than CONTACT_THRESHOLD because a squeezed grasp's links settle into
+# contact under load even when they rest a few millimetres off.
+Q1_CONTACT_DISTANCE = 0.01
+
+# the simulator's sliding friction, which the Q1 friction cones use
+FRICTION = 0.6
+
+# m: a hand deeper than this in the object, or in itself, fails the evaluation protocol before
+# simulating (DexGraspBench / Dexonomy); ranking puts such grasps last for the same reason
+PENETRATION_CAP = 0.01
+
+# m: a steered link whose collision surface ends this close to its requested point counts as
+# placed (the steering figures "within 1 cm")
+STEER_WITHIN = 0.01

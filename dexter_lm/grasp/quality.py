@@ -1,0 +1,93 @@
+"""Grasp-quality scores from geometry alone: Ferrari–Canny Q1 and the ranking score.
+
+Q1 is the radius of the largest origin-centred ball inside the convex hull of the contact
+wrenches (each contact's friction cone linearised into ``edges`` forces). Two conventions:
+
+- :func:`q1_metric` (``q1``): friction 0.6 (the simulator's), torques about the object frame's
+  origin with lever arms in metres; a good grasp of a 10 cm object scores about 0.005;
+- :func:`q1_bench_metric` (``q1_bench``): DexGraspBench's, friction halved, lever arms from the
+  contacts' centroid divided by their mean length, so it does not depend on the object's size.
+
+:func:`grasp_scores` is the score refinement and ranking read: Q1 of the links within
+:data:`Q1_CONTACT_DISTANCE` of the object, minus 1 for a grasp the evaluation protocol would
+reject for penetration. The evaluator (``eval.metrics``) reports the same functions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from dexter_lm.grasp.constants import FRICTION, PENETRATION_CAP, Q1_CONTACT_DISTANCE
+
+Q1_EDGES = 8
+Q1_BENCH_FRICTION = FRICTION / 2  # DexGraspBench: half its simulator's friction
+
+
+def q1_metric(
+    points: np.ndarray, normals: np.ndarray, mu: float = FRICTION, edges: int = Q1_EDGES
+) -> float:
+    """Ferrari–Canny Q1: radius of the largest origin-centred ball in the wrench hull.
+
+    ``normals`` point from the hand into the object (the direction the hand pushes); torques
+    are about the object frame's origin, lever arms in metres. 0 when the hull does not
+    contain the origin or is degenerate (fewer than enough independent contacts).
+    """
+    if len(points) < 2:
+        return 0.0
+    return _wrench_ball(np.asarray(points, np.float64), normals, mu, edges)
+
+
+def q1_bench_metric(
+    points: np.ndarray, normals: np.ndarray, mu: float = Q1_BENCH_FRICTION, edges: int = Q1_EDGES
+) -> float:
+    """Q1 in DexGraspBench's convention: lever arms from the contacts' centroid, divided by
+    their mean length (so the figure does not depend on the object's size), and friction half
+    the simulator's (it leaves room for error). Comparable with DexGraspBench's Q1 figures
+    (which report 2 - this radius)."""
+    if len(points) < 2:
+        return 0.0
+    r = np.asarray(points, np.float64) - np.mean(points, axis=0)
+    r /= np.linalg.norm(r, axis=1).mean() + 1e-6
+    return _wrench_ball(r, normals, mu, edges)
+
+
+def _wrench_ball(levers: np.ndarray, normals: np.ndarray, mu: float, edges: int) -> float:
+    wrenches = []
+    for p, n in zip(levers, normals):
+        n = n / np.linalg.norm(n)
+        t1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        for k in range(edges):
+            a = 2 * np.pi * k / edges
+            f = n + mu * (np.cos(a) * t1 + np.sin(a) * t2)
+            wrenches.append(np.concatenate([f, np.cross(p, f)]))
+    try:
+        hull = ConvexHull(np.asarray(wrenches))
+    except (QhullError, ValueError):
+        return 0.0
+    offsets = hull.equations[:, 6]  # normal·x + offset <= 0 inside: distance of origin = -offset
+    if np.any(offsets > 0):
+        return 0.0
+    return float(np.min(-offsets))
+
+
+def grasp_scores(
+    qpos: np.ndarray, proximity, max_penetration: float = PENETRATION_CAP
+) -> np.ndarray:
+    """(N, 29) grasps on one object (``proximity``: its
+    :class:`~dexter_lm.hand.contact.HandObjectProximity`) → (N,) scores, higher is better.
+
+    Q1 of the links within :data:`Q1_CONTACT_DISTANCE`, minus 1 where the hand is deeper in
+    the object, or in itself, than ``max_penetration`` (default: the evaluation protocol's
+    cap, past which its pre-check rejects a grasp). A stricter cut of a few millimetres would
+    reject grasps that hold: the squeeze that holds a grasp is a few millimetres deep.
+    """
+    res = proximity.query(np.atleast_2d(qpos))
+    scores = np.empty(len(res.distance))
+    for i, dist in enumerate(res.distance):
+        near = dist <= Q1_CONTACT_DISTANCE
+        scores[i] = q1_metric(res.object_point[i][near], res.normal[i][near])
+    too_deep = (res.max_penetration > max_penetration) | (res.self_penetration > max_penetration)
+    return scores - too_deep
