@@ -9,6 +9,7 @@ section is capped at ``max_contacts`` (trained models write ~3–6 contacts).
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -16,6 +17,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from transformers.utils import logging as hf_logging
+
+from dexter_lm.generation.predict import predict_grasps
+from dexter_lm.training.build import build_model, build_processor
+from dexter_lm.training.config import config_from_dict
+from dexter_lm.training.data import load_grasps, load_objects
+from dexter_lm.training.synthetic import make_synthetic_dataset
+from dexter_lm.training.trainer import train
 
 
 def matmul_roofline(threads: int, n: int = 1024, repeats: int = 10) -> float:
@@ -40,11 +49,6 @@ def decode_flops_per_token(model, context: int) -> float:
 
 
 def _default_setup(data_dir: Path, overrides: dict[str, Any] | None = None):
-    from dexter_lm.training.build import build_model, build_processor
-    from dexter_lm.training.config import config_from_dict
-    from dexter_lm.training.data import load_grasps, load_objects
-    from dexter_lm.training.synthetic import make_synthetic_dataset
-
     make_synthetic_dataset(data_dir, num_objects=6, grasps_per_object=16, points_per_object=2048)
     cfg = config_from_dict(
         overrides
@@ -69,8 +73,6 @@ def _default_setup(data_dir: Path, overrides: dict[str, Any] | None = None):
 def bench_generation(
     threads: int = 2, batch_size: int = 32, num_samples: int = 64, max_contacts: int = 4
 ) -> dict[str, Any]:
-    from dexter_lm.generation.predict import predict_grasps
-
     torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
         _, model, processor, objects = _default_setup(Path(tmp) / "data")
@@ -102,8 +104,6 @@ def bench_generation(
 
 
 def bench_training(threads: int = 2, steps: int = 6, batch_size: int = 16) -> dict[str, Any]:
-    from dexter_lm.training.trainer import train
-
     torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
         data = Path(tmp) / "data"
@@ -121,12 +121,8 @@ def bench_training(threads: int = 2, steps: int = 6, batch_size: int = 16) -> di
 
 
 def main() -> None:
-    from transformers.utils import logging as hf_logging
-
     hf_logging.set_verbosity_error()
     hf_logging.disable_progress_bar()
-    import os
-
     # On a shared machine two threads contend with other jobs (OpenMP spin-waits), so both
     # thread counts are reported, with the load average they ran under.
     out = {

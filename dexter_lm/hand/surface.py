@@ -14,9 +14,10 @@ import numpy as np
 import torch
 import trimesh
 
+from dexter_lm.grasp.rotation import quat_to_matrix
 from dexter_lm.hand.kinematics import HandKinematics
 from dexter_lm.hand.model import ShadowHand
-from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.hand.names import CONTACT_LINKS, check_link
 
 
 def _geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh:
@@ -95,9 +96,6 @@ def link_point_distance(
     to the link's collision surface (exact, on its capsules and boxes; a point inside the
     link counts its depth). Surface samples overstate this on a large link: 64 samples of
     the palm lie ~2 cm apart."""
-    from dexter_lm.grasp.rotation import quat_to_matrix
-    from dexter_lm.hand.names import check_link
-
     check_link(link)
     if link not in CONTACT_LINKS:
         raise ValueError(f"link: {link!r} has no collision surface (one of {CONTACT_LINKS})")

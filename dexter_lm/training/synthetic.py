@@ -11,10 +11,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import datasets
 import numpy as np
+import torch
 
 from dexter_lm.hand.names import CONTACT_LINKS, NUM_JOINTS
 from dexter_lm.io.atomic import atomic_write_json
+from dexter_lm.training.build import build_model, build_processor
+from dexter_lm.training.config import config_from_dict
+from dexter_lm.training.data import load_grasps, load_objects
 
 SHAPES = ("sphere", "box", "cylinder")
 VERBS = ("grasp", "pick up", "hold", "lift", "take")
@@ -43,8 +48,6 @@ def make_synthetic_dataset(
     val_fraction: float = 0.25,
 ) -> Path:
     """Write ``out_dir/{grasps,objects,meta/info.json}``; returns ``out_dir``."""
-    import datasets
-
     rng = np.random.default_rng(seed)
     out = Path(out_dir)
     objects = {"object_id": [], "points": []}
@@ -93,8 +96,6 @@ def make_synthetic_dataset(
 
 def tiny_run_config(**overrides):
     """configs/tiny.yaml's sizes as a RunConfig (without reading the file)."""
-    from dexter_lm.training.config import config_from_dict
-
     data = {
         "model": {
             "hidden_size": 32, "num_layers": 2, "num_heads": 2, "num_kv_heads": 2,
@@ -116,11 +117,6 @@ def tiny_run_config(**overrides):
 
 def tiny_model_and_processor(data_dir: str | Path, seed: int = 0, **overrides):
     """An untrained tiny model and its processor built from a synthetic dataset folder."""
-    import torch
-
-    from dexter_lm.training.build import build_model, build_processor
-    from dexter_lm.training.data import load_grasps, load_objects
-
     cfg = tiny_run_config(**overrides)
     records, objects = load_grasps(data_dir), load_objects(data_dir)
     processor = build_processor(cfg.model, cfg.data, records, objects)
