@@ -24,6 +24,7 @@ from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
 from eval.metrics import resolve
 from eval.protocols import ProtocolConfig
+from eval.render import render_records
 from eval.report import build_info, set_metrics_per_object, write_report
 from eval.runner import evaluate_items, items_from_table, read_items
 from eval.scene import GraspScene, Pieces, SimOptions
@@ -133,8 +134,6 @@ def evaluate_grasps(
     info = build_info(records, settings, sets)
     if out_dir is not None:
         if render > 0:
-            from eval.render import render_records
-
             try:
                 paths = render_records(items, records, out_dir, render)
                 info["renders"] = [str(p.relative_to(out_dir)) for p in paths]

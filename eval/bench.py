@@ -20,18 +20,19 @@ import json
 import multiprocessing as mp
 import time
 
+import mujoco
 import numpy as np
 
-from eval.protocols import ProtocolConfig
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from eval.derive import derive_stages
+from eval.protocols import DIRECTION_VECTORS, DIRECTIONS, ProtocolConfig
 from eval.runner import chunks, evaluate_items, read_items
+from eval.scene import GraspScene, SimOptions
 
 _SCENES: dict = {}
 
 
 def _scene(key):
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from eval.scene import GraspScene, SimOptions
-
     if key not in _SCENES:
         _SCENES[key] = GraspScene(load_convex_pieces(*key), SimOptions(visual_meshes=False))
     return _SCENES[key]
@@ -39,8 +40,6 @@ def _scene(key):
 
 def _bare_rest(task) -> float:
     """mj_step from the grasp at rest, as many steps as the evaluator took (no control)."""
-    import mujoco
-
     key, jobs = task
     scene = _scene(key)
     total = 0.0
@@ -57,10 +56,6 @@ def _bare_replay(task) -> float:
     """The same physics as the evaluator (same commands, same pushes), as a bare loop: the
     command sequence is precomputed, only ``mj_step`` and the writes of ctrl/mocap/force are
     timed. The difference to the evaluator's time is the evaluator's own overhead."""
-    import mujoco
-
-    from eval.protocols import DIRECTION_VECTORS, DIRECTIONS
-
     key, jobs = task
     scene = _scene(key)
     m, d = scene.model, scene.data
@@ -100,10 +95,6 @@ def run_benchmark(path: str, n: int = 40, workers: int = 2, protocol: str = "for
     eval_time = time.perf_counter() - t0
     by_id = {r["grasp_id"]: r for r in records}
     jobs: dict[str, dict] = {}
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from eval.derive import derive_stages
-    from eval.scene import GraspScene, SimOptions
-
     for chunk in chunks(items, 4):  # stages derived outside any timing
         scene = GraspScene(load_convex_pieces(*chunk[0].scene_key), SimOptions(visual_meshes=False))
         prox = scene.proximity

@@ -7,17 +7,17 @@ fingers wrapping the object are visible in at least one of them.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
+import mujoco  # its GL backend is chosen by the eval package's __init__ (EGL by default)
 import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.rotation import quat_to_matrix
+from eval.scene import GraspScene, SimOptions
 
 
 def _camera(lookat: np.ndarray, offset_dir: np.ndarray, distance: float):
-    import mujoco
-
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.lookat[:] = lookat
@@ -30,10 +30,6 @@ def _camera(lookat: np.ndarray, offset_dir: np.ndarray, distance: float):
 
 def render_grasp(scene, qpos: np.ndarray, size: int = 400) -> np.ndarray:
     """(29,) grasp in ``scene`` (built with visual meshes) → (size, 2·size, 3) uint8 image."""
-    import mujoco
-
-    from dexter_lm.grasp.rotation import quat_to_matrix
-
     m, d = scene.model, scene.data
     scene.reset(np.asarray(qpos, dtype=np.float64))
     mujoco.mj_forward(m, d)
@@ -59,13 +55,11 @@ def render_records(
     items, records: list[dict], out_dir: str | Path, k: int, sim_options=None
 ) -> list[Path]:
     """Render the first ``k`` judged grasps (successes and failures alternating if possible)."""
+    # matplotlib only when rendering; its file backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from eval.scene import GraspScene, SimOptions
 
     out_dir = Path(out_dir) / "renders"
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.io.atomic import atomic_write_bytes, atomic_write_text
+from eval.metrics import REGISTRY, names
+from eval.metrics.set_level import SetHelper
 from eval.runner import nan_safe_mean
 
 SCHEMA = "dexter_lm.eval_info/1"
@@ -93,10 +96,6 @@ def set_metrics_per_object(
     is never compared with references at another. The result is keyed by object id, or by
     ``"<object_id>@<scale>"`` for an object generated at several scales.
     """
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from eval.metrics import REGISTRY, names
-    from eval.metrics.set_level import SetHelper
-
     chosen = [n for n in names("set") if enabled is None or n in enabled]
     by_key: dict[tuple[str, float], list] = {}
     for it in items:
@@ -217,6 +216,7 @@ def markdown_summary(info: dict) -> str:
 
 
 def write_plots(out_dir: Path, info: dict) -> list[Path]:
+    # matplotlib only when plotting; its file backend must be chosen before pyplot loads
     import matplotlib
 
     matplotlib.use("Agg")

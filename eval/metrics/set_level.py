@@ -19,19 +19,26 @@
   whose values are not comparable to published P-FID. Pass ``feature_fn`` to plug in another.
 
 Each function takes ``(gen_qpos (N, 29), ref (M, 29) or None, gen_ids, ref_ids, helper)``.
+
+torch (and the hand kinematics built on it) is imported inside the functions that use it:
+``dexter eval`` builds its parser from this registry (a ``--no-NAME`` switch per metric), and
+a mistyped option or a missing file should be reported without paying torch's import.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 from scipy import linalg
 from scipy.spatial.transform import Rotation
 
 from eval.metrics.registry import register
+
+if TYPE_CHECKING:
+    import torch
 
 COVERAGE_THRESHOLD_CM = 1.0
 EXACT = "donot_use_mm_for_euclid_dist"  # exact zeros for equal clouds
@@ -46,6 +53,8 @@ class SetHelper:
         self._kin = self._surface = self._obj_points = None
 
     def hand_points(self, qpos: np.ndarray) -> torch.Tensor:  # (B, P, 3) float64
+        import torch  # lazily, with the kinematics: see the module's note
+
         from dexter_lm.hand.kinematics import HandKinematics
         from dexter_lm.hand.surface import HandSurface
 
@@ -59,6 +68,7 @@ class SetHelper:
 
     def object_points(self, n: int = 1024) -> torch.Tensor:
         if self._obj_points is None:
+            import torch  # lazily: see the module's note
             import trimesh
 
             meshes = [trimesh.Trimesh(v, f).convex_hull for v, f in self.pieces]
@@ -70,6 +80,8 @@ class SetHelper:
 
 def _chamfer_matrix(a: torch.Tensor, b: torch.Tensor, chunk: int = 64) -> np.ndarray:
     """(N, P, 3), (M, P, 3) → (N, M) symmetric mean NN distance."""
+    import torch  # lazily: see the module's note
+
     out = np.zeros((len(a), len(b)))
     for i in range(0, len(a), chunk):
         ai = a[i : i + chunk]
@@ -123,6 +135,8 @@ def coverage(gen, ref, gen_ids, ref_ids, helper: SetHelper) -> dict:
 
 def contact_maps(hand_pts: torch.Tensor, obj_pts: torch.Tensor) -> torch.Tensor:
     """(B, P, 3) hand points, (K, 3) object points → (B, K) contact values in [0, 1]."""
+    import torch  # lazily: see the module's note
+
     obj = obj_pts[None].expand(len(hand_pts), -1, -1)
     d = torch.cdist(obj, hand_pts, compute_mode=EXACT).min(-1).values
     return 1 - 2 * (torch.sigmoid(100 * d) - 0.5)
@@ -131,6 +145,8 @@ def contact_maps(hand_pts: torch.Tensor, obj_pts: torch.Tensor) -> torch.Tensor:
 @register("contact_map", "set", "mean |contact map difference| to the paired/nearest reference",
           True)  # fmt: skip
 def contact_map(gen, ref, gen_ids, ref_ids, helper: SetHelper) -> dict:
+    import torch  # lazily: see the module's note
+
     obj = helper.object_points()
     cg = contact_maps(helper.hand_points(gen), obj)
     cr = contact_maps(helper.hand_points(ref), obj)
@@ -143,6 +159,8 @@ _PN_WEIGHTS: dict[str, torch.Tensor] = {}
 
 def random_pointnet_features(points: torch.Tensor) -> torch.Tensor:
     """(B, P, 3) → (B, 128): fixed seeded random PointNet (NOT the paper's P-FID network)."""
+    import torch  # lazily: see the module's note
+
     if not _PN_WEIGHTS:
         g = torch.Generator().manual_seed(0)
         _PN_WEIGHTS["w1"] = torch.randn(3, 64, generator=g) / 3**0.5
@@ -170,6 +188,8 @@ def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
 def pfid(gen, ref, gen_ids, ref_ids, helper: SetHelper) -> dict:
     if len(gen) < 2 or len(ref) < 2:
         return {}
+    import torch  # lazily: see the module's note
+
     with torch.no_grad():
         fg = helper.feature_fn(helper.hand_points(gen).float()).double().numpy()
         fr = helper.feature_fn(helper.hand_points(ref).float()).double().numpy()
