@@ -35,11 +35,12 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import CONTACT_THRESHOLD
 from dexter_lm.grasp.grasp import POSE_DIM, Grasp, check_array
-from dexter_lm.grasp.table import GraspTable
+from dexter_lm.grasp.table import GraspTable, read_grasp_table
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
 
@@ -242,8 +243,6 @@ def annotate_table(
 def _progress(total: int, enabled: bool):
     if not enabled:
         return None
-    from tqdm import tqdm
-
     return tqdm(total=total, unit="grasp", desc="contacts")
 
 
@@ -282,8 +281,6 @@ def benchmark(
     repeat: int = 1,
 ) -> dict[str, float]:
     """Annotate a grasp table ``repeat`` times over and print grasps/s (pool start included)."""
-    from dexter_lm.grasp.table import read_grasp_table
-
     table = read_grasp_table(table_path)
     if repeat > 1:
         table = GraspTable(

@@ -19,11 +19,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import datasets
 import numpy as np
+from datasets import Dataset, DatasetDict
 
 from data_prep.contacts import DEFAULT_THRESHOLD, annotate_table
+from data_prep.dataset.card import write_card
 from data_prep.dataset.objects import cloud_from_mesh, cloud_from_store
 from data_prep.dataset.splits import SPLITS, assign_splits
+from data_prep.instructions import generate_instructions
+from data_prep.instructions.vocab import grasp_type_words
+from data_prep.objects.store import ObjectStore
 from dexter_lm.dataset.load import SCHEMA_VERSION
 from dexter_lm.dataset.objects import ObjectCloud, instance_id
 from dexter_lm.dataset.schema import GRASP_FEATURES, OBJECT_FEATURES
@@ -32,6 +38,9 @@ from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.grasp.table import GraspTable, read_grasp_table
 from dexter_lm.hand.names import CONTACT_LINKS
 from dexter_lm.io.atomic import atomic_write_text
+from dexter_lm.io.dexgraspnet import category_from_object_id
+from dexter_lm.tokenizer.grasp_tokenizer import GraspTokenizer
+from dexter_lm.tokenizer.spec import load_spec
 
 SOURCE_LEVEL = 0  # an instruction that came with the grasp (e.g. DexGYS guidance)
 
@@ -81,8 +90,6 @@ def guess_grasp_type(links: Sequence[str]) -> str:
 
 
 def _instruction_type(grasp_type: str | None, links: Sequence[str]) -> str:
-    from data_prep.instructions.vocab import grasp_type_words
-
     if grasp_type:
         try:
             return grasp_type_words(grasp_type).name
@@ -101,10 +108,6 @@ def _make_instructions(
     seed: int,
     key: str,
 ) -> list[tuple[str, int]]:
-    try:
-        from data_prep.instructions import generate_instructions
-    except ImportError:  # the instruction package is optional for a build
-        return [(f"Grasp the {category.replace('_', ' ')}.", 1)]
     # seeded per row, so a row's sentences do not depend on the other rows or their order
     rng = np.random.default_rng([seed, 3, zlib.crc32(f"{object_id}|{key}".encode())])
     gt = _instruction_type(grasp_type, links)
@@ -211,8 +214,6 @@ def _collect_rows(
 
 
 def _category(object_id: str) -> str:
-    from dexter_lm.io.dexgraspnet import category_from_object_id
-
     return category_from_object_id(object_id) or "object"
 
 
@@ -273,8 +274,6 @@ def compute_stats(rows: list[dict], clouds: dict[str, ObjectCloud], layout: str)
 
 def _layout_fields(layout: str) -> list[str]:
     try:
-        from dexter_lm.tokenizer.spec import load_spec
-
         return list(load_spec().layout(layout).fields)
     except Exception:  # noqa: BLE001 - the names are decoration; the stats stand without them
         return [f"d{i}" for i in range(get_layout(layout).dim)]
@@ -282,11 +281,7 @@ def _layout_fields(layout: str) -> list[str]:
 
 def _fit_tokenizer(rows: list[dict], clouds: dict[str, ObjectCloud], layout: str, out: Path):
     """Fit and save the grasp tokenizer on the train split, in the processor's centred frame;
-    returns None when the module or the data is missing."""
-    try:
-        from dexter_lm.tokenizer.grasp_tokenizer import GraspTokenizer
-    except ImportError:
-        return None
+    returns None when the data has no contacts."""
     contacts = [(e["point"], r["object_id"]) for r in rows for e in r["contacts"]]
     if not rows or not contacts:
         return None
@@ -348,20 +343,12 @@ def build_dataset(
 
     Returns ``meta/info.json``'s content.
     """
-    from datasets import Dataset, DatasetDict
-
-    from data_prep.dataset.card import write_card
-
     cfg = config or BuildConfig()
     out = Path(out)
     if not cfg.progress:
-        import datasets
-
         datasets.disable_progress_bars()
     store = None
     if objects is not None:
-        from data_prep.objects.store import ObjectStore
-
         if not Path(objects).is_dir():
             raise FileNotFoundError(f"objects: object store not found: {objects}")
         store = ObjectStore(objects)

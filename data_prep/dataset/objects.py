@@ -21,6 +21,7 @@ import trimesh
 
 from data_prep.objects.pipeline import point_seed
 from data_prep.objects.pointcloud import UNKNOWN_PART, sample_surface
+from data_prep.objects.store import read_meta
 from dexter_lm.dataset.objects import ObjectCloud, instance_id
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 
@@ -64,8 +65,6 @@ def cloud_from_mesh(
 
 def cloud_from_store(store, object_id: str, scale: float, category: str | None) -> ObjectCloud:
     """The store's cloud of ``object_id`` × ``scale`` (normals and part ids unchanged)."""
-    from data_prep.objects.store import read_meta
-
     folder = store.path(object_id)
     meta = read_meta(folder)
     with np.load(folder / "points.npz") as data:

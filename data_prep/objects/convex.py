@@ -28,6 +28,7 @@ import trimesh
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces as _load_piece_arrays
 from dexter_lm.geometry.convex_obj import save_convex_pieces
+from dexter_lm.hand.mjcf import cache_dir as dexter_cache_dir
 from dexter_lm.io.atomic import atomic_path
 
 _CACHE_FORMAT = 1
@@ -77,9 +78,7 @@ FAST_COACD = CoacdParams(
 
 
 def default_cache_dir() -> Path:
-    from dexter_lm.hand.mjcf import cache_dir
-
-    return cache_dir() / "coacd"
+    return dexter_cache_dir() / "coacd"
 
 
 def cache_key(mesh: trimesh.Trimesh, params: CoacdParams, convex: bool | None = None) -> str:

@@ -19,6 +19,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from data_prep.objects.store import read_meta
+from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.rotation import quat_to_matrix, rotation_angle_between
 from dexter_lm.hand.closing import FINGER_JOINTS, close_fingers
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
@@ -50,9 +52,6 @@ class SynthObject:
 
     @classmethod
     def from_store_dir(cls, obj_dir: str | Path) -> SynthObject:
-        from data_prep.objects.store import read_meta
-        from dexter_lm.geometry.convex_obj import load_convex_pieces
-
         obj_dir = Path(obj_dir)
         meta = read_meta(obj_dir)
         with np.load(obj_dir / "points.npz") as data:

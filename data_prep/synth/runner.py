@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from data_prep.objects.store import read_meta
 from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
@@ -58,8 +59,6 @@ def plan_units(
     attempts: int,
     seed: int,
 ) -> list[Unit]:
-    from data_prep.objects.store import read_meta
-
     for name in templates:
         get_template(name)
     ids = [read_meta(d)["object_id"] for d in object_dirs]
