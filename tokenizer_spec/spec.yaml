@@ -1,7 +1,10 @@
 # dexter-lm tokenizer spec: the single source of truth for every special token, the bin counts
 # and the action layouts. Read by dexter_lm.tokenizer.spec.load_spec(); see README.md here.
 # Changing any token, count, order or layout is a new `version` (checkpoints record it).
-version: 1
+# `reads`: older versions whose checkpoints this spec still reads (version 2 only added the
+# anchored29 layout, so version-1 checkpoints load unchanged).
+version: 2
+reads: [1]
 
 # ChatML (Qwen2.5 style). <|endoftext|> pads and ends a sequence, as in Qwen2.5's base tokenizer.
 chat:
@@ -77,6 +80,18 @@ layouts:
     fields: [tx, ty, tz, qw, qx, qy, qz,
              FFJ3, FFJ2, FFJ1, FFJ0, MFJ3, MFJ2, MFJ1, MFJ0, RFJ3, RFJ2, RFJ1, RFJ0,
              LFJ4, LFJ3, LFJ2, LFJ1, LFJ0, THJ4, THJ3, THJ2, THJ1, THJ0]
+  anchored29:
+    description: >-
+      The anchored encoding of a dexter29 grasp, in answer order: palm orientation (unit
+      quaternion, scalar first), the 22 joints, then the palm position as a residual in the
+      palm frame (m) from the position that puts the contacts written before it on their
+      links' surfaces (dexter_lm.hand.anchor). Decoding solves that position from the decoded
+      contacts, rotation and joints by forward kinematics, and adds the residual; it reads
+      nothing of the object.
+    decodes_to: dexter29
+    fields: [qw, qx, qy, qz,
+             FFJ3, FFJ2, FFJ1, FFJ0, MFJ3, MFJ2, MFJ1, MFJ0, RFJ3, RFJ2, RFJ1, RFJ0,
+             LFJ4, LFJ3, LFJ2, LFJ1, LFJ0, THJ4, THJ3, THJ2, THJ1, THJ0, rx, ry, rz]
   dexgys28:
     description: >-
       DexGYS: translation (m), axis-angle rotation (rad), 22 joints in the OpenAI model's

@@ -24,7 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("dexter_lm.cli.generate_cmd", "generate grasps for an object + instruction"),
     "eval": ("eval.cli", "evaluate grasps in MuJoCo simulation"),
     "bench": ("dexter_lm.cli.bench_cmd", "run every benchmark, print one JSON object"),
-    "results": ("eval.cli_results", "regenerate the README's results tables"),
+    "probe": ("dexter_lm.cli.probe_cmd", "measure a model quickly on fixed rows (minutes)"),
+    "results": ("dexter_lm.cli.results_cmd", "regenerate the results tables (docs/results.md)"),
 }
 
 

@@ -259,7 +259,7 @@ def _decode(processor: DexterProcessor, answers: list[list[int]], centre) -> Gra
         actions.append(g.action)
         contacts.append(g.contacts)
         kept.append(a)
-    layout = processor.grasp_tokenizer.layout.name
+    layout = processor.data_layout.name
     if actions:
         act = np.stack(actions)
         # a quantized quaternion is never exactly zero, but guard: Grasp rejects zero norms

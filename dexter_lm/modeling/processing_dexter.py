@@ -27,9 +27,11 @@ import numpy as np
 import torch
 
 from dexter_lm.io.atomic import atomic_write_json
+from dexter_lm.tokenizer.anchored import AnchoredEncoding
 from dexter_lm.tokenizer.grasp_tokenizer import Contact, DecodedGrasp, GraspTokenizer
 from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
 from dexter_lm.tokenizer.text_tokenizer import build_answer, build_prompt, load_text_tokenizer
+from dexter_lm.training.augment import rotate_contacts, rotate_pose
 
 CONFIG_NAME = "dexter_processor.json"
 IGNORE_INDEX = -100
@@ -88,12 +90,18 @@ class DexterProcessor:
         self.num_visual_tokens = int(num_visual_tokens)
         # False: a w/o-ER model (answers are the action section only)
         self.with_contacts = bool(with_contacts)
+        # the tokens' layout, and the layout grasps come in and go out in (the same, unless
+        # the tokens are anchored: then they decode into the layout they are anchored from)
         self.layout = grasp_tokenizer.layout
-        if tuple(self.layout.fields[:3]) != ("tx", "ty", "tz"):
+        self.data_layout = (
+            self.spec.layout(self.layout.decodes_to) if self.layout.anchored else self.layout
+        )
+        if tuple(self.data_layout.fields[:3]) != ("tx", "ty", "tz"):
             raise ValueError(
-                f"layout: {self.layout.name!r} does not start with tx, ty, tz; the processor "
-                f"shifts the translation into the centred frame"
+                f"layout: {self.data_layout.name!r} does not start with tx, ty, tz; the "
+                f"processor shifts the translation into the centred frame"
             )
+        self.anchored = AnchoredEncoding() if self.layout.anchored else None
         s = self.spec
         self.vision_pad_id = self._id(s.vision_pad)
         self.ids = GrammarIds(
@@ -195,7 +203,10 @@ class DexterProcessor:
         *,
         clip: bool = True,
     ) -> list[int]:
-        """Assistant answer ids for a *centred* action and contacts (None: actions only)."""
+        """Assistant answer ids for a *centred* action (in the data layout) and contacts
+        (None: actions only); an anchored processor writes the action relative to them."""
+        if self.anchored is not None:
+            action = self.anchored.encode(np.asarray(action)[None], [contacts or []])[0]
         tokens = self.grasp_tokenizer.encode(action, contacts, clip=clip)
         text = build_answer(tokens, self.spec)
         return self.tokenizer.encode(text, add_special_tokens=False)
@@ -211,11 +222,14 @@ class DexterProcessor:
         centre: np.ndarray | None = None,
         shuffle_contacts: bool = False,
         position_dropout: float = 0.0,
+        rotation: np.ndarray | None = None,
     ) -> dict[str, Any]:
-        """One training example; ``action`` and ``contacts`` in the object frame.
+        """One training example; ``action`` (data layout) and ``contacts`` in the object frame.
 
         ``contacts=None`` is the w/o-ER mode (actions only). Each contact's position is dropped
         (link token kept) with probability ``position_dropout``; the loss covers the answer only.
+        ``rotation`` (3, 3) turns the whole example about the object's centre (augmentation;
+        dexter29 data only).
         """
         rng = rng if rng is not None else np.random.default_rng(0)
         if not self.with_contacts:
@@ -230,6 +244,14 @@ class DexterProcessor:
             if position_dropout > 0:
                 keep = rng.random(len(cs)) >= position_dropout
                 cs = [(link, xyz if k else None) for (link, xyz), k in zip(cs, keep)]
+        if rotation is not None:
+            if self.data_layout.name != "dexter29":
+                raise ValueError(f"rotation: augmentation needs dexter29 data, not "
+                                 f"{self.data_layout.name!r}")  # fmt: skip
+            rot = np.asarray(rotation, dtype=np.float64)
+            pts = (pts.astype(np.float64) @ rot.T).astype(np.float32)
+            a = rotate_pose(a, rot)
+            cs = None if cs is None else rotate_contacts(cs, rot)
         prompt = self.prompt_ids(instruction)
         answer = self.answer_ids(a, cs, clip=True)
         return {
@@ -270,8 +292,12 @@ class DexterProcessor:
         ]
 
     def decode(self, ids: Sequence[int], centre: np.ndarray | None = None) -> DecodedGrasp:
-        """Answer ids → action and contacts, shifted back to the object frame by ``centre``."""
+        """Answer ids → action (in the data layout) and contacts, shifted back to the object
+        frame by ``centre``."""
         g = self.grasp_tokenizer.decode(self.ids_to_tokens(ids))
+        if self.anchored is not None:
+            action = self.anchored.decode(g.action[None], [g.contacts])[0]
+            g = DecodedGrasp(action, g.contacts, self.data_layout.name, g.has_contact_block)
         if centre is None:
             return g
         c = np.asarray(centre, dtype=np.float64)
@@ -311,10 +337,10 @@ class DexterProcessor:
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"processor: cannot read {str(path)!r} ({exc})") from None
         spec = load_spec()
-        if cfg.get("spec_version") != spec.version:
+        if cfg.get("spec_version") not in spec.reads:
             raise ValueError(
-                f"processor: spec_version {cfg.get('spec_version')!r} does not match the "
-                f"installed tokenizer spec ({spec.version})"
+                f"processor: spec_version {cfg.get('spec_version')!r} is not one the installed "
+                f"tokenizer spec reads ({list(spec.reads)})"
             )
         return cls(
             load_text_tokenizer(d, spec),
@@ -333,13 +359,22 @@ def fit_grasp_tokenizer(
     contact_centres: np.ndarray,
     layout: str = "dexter29",
     spec: TokenizerSpec | None = None,
+    anchored_contacts: Sequence[Sequence[Contact]] | None = None,
 ) -> GraspTokenizer:
     """Fit the statistics in the processor's centred frame.
 
-    ``actions`` (N, D) object frame with their objects' centres (N, 3); ``contact_points``
-    (M, 3) with their objects' centres ``contact_centres`` (M, 3).
+    ``actions`` (N, D) object frame in the data layout with their objects' centres (N, 3);
+    ``contact_points`` (M, 3) with their objects' centres ``contact_centres`` (M, 3). For an
+    anchored token ``layout``, ``anchored_contacts[i]`` are the (centred) contacts row i is
+    written with (as training writes them, positions dropped alike), which its residual is
+    measured from.
     """
+    spec = spec if spec is not None else load_spec()
     a = np.array(actions, dtype=np.float64)
     a[:, :3] -= np.asarray(centres, dtype=np.float64)
     p = np.asarray(contact_points, dtype=np.float64) - np.asarray(contact_centres, np.float64)
-    return GraspTokenizer.fit(a, p, layout, spec if spec is not None else load_spec())
+    if spec.layout(layout).anchored:
+        if anchored_contacts is None or len(anchored_contacts) != len(a):
+            raise ValueError(f"anchored_contacts: layout {layout!r} needs each row's contacts")
+        a = AnchoredEncoding().encode(a, anchored_contacts)
+    return GraspTokenizer.fit(a, p, layout, spec)

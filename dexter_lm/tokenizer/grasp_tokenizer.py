@@ -497,8 +497,12 @@ class GraspTokenizer:
     @classmethod
     def from_dict(cls, data: dict[str, Any], spec: TokenizerSpec | None = None) -> GraspTokenizer:
         spec = spec if spec is not None else load_spec()
+        if data.get("spec_version") not in spec.reads:
+            raise ValueError(
+                f"grasp tokenizer: spec_version {data.get('spec_version')!r} is not one the "
+                f"installed spec reads ({list(spec.reads)})"
+            )
         for key, want in (
-            ("spec_version", spec.version),
             ("n_action_bins", spec.n_action_bins),
             ("n_pos_bins", spec.n_pos_bins),
         ):

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-SUPPORTED_VERSIONS = (1,)
+SUPPORTED_VERSIONS = (1, 2)
 SPEC_FILENAME = "spec.yaml"
 _TOKEN_RE = re.compile(r"^<[^<>\s]+>$")
 _PREFIX_RE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -30,6 +30,13 @@ class ActionLayout:
     name: str
     fields: tuple[str, ...]
     description: str = ""
+    # an anchored layout writes the palm position relative to the contacts it follows and is
+    # decoded into ``decodes_to`` (see dexter_lm.tokenizer.anchored)
+    decodes_to: str | None = None
+
+    @property
+    def anchored(self) -> bool:
+        return self.decodes_to is not None
 
     @property
     def dim(self) -> int:
@@ -62,6 +69,9 @@ class TokenizerSpec:
     system_prompt: str
     user_template: str
     source: str = field(default="", compare=False)
+    # spec versions whose checkpoints this spec reads (same tokens, counts and layouts, and
+    # possibly more layouts)
+    reads: tuple[int, ...] = ()
 
     # -- token lists ------------------------------------------------------------------------
 
@@ -184,9 +194,21 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Tokenizer
         if len(set(fields)) != len(fields):
             raise ValueError(f"spec.layouts.{name}.fields: duplicate field names")
         desc = entry.get("description", "")
-        layouts[str(name)] = ActionLayout(str(name), tuple(fields), str(desc).strip())
+        target = entry.get("decodes_to")
+        if target is not None and not isinstance(target, str):
+            raise ValueError(f"spec.layouts.{name}.decodes_to: expected a layout name")
+        layouts[str(name)] = ActionLayout(str(name), tuple(fields), str(desc).strip(), target)
     if not layouts:
         raise ValueError("spec.layouts: no action layout defined")
+    for name, layout in layouts.items():
+        target = layouts.get(layout.decodes_to) if layout.anchored else None
+        if layout.anchored and (target is None or target.anchored):
+            raise ValueError(
+                f"spec.layouts.{name}.decodes_to: {layout.decodes_to!r} is not a plain layout"
+            )
+    reads = data.get("reads", [])
+    if not isinstance(reads, list) or not all(isinstance(v, int) for v in reads):
+        raise ValueError(f"spec.reads: expected a list of versions, got {reads!r}")
 
     prompt = _get(data, "prompt", "spec", Mapping)
     template = _get(prompt, "user_template", "spec.prompt", str)
@@ -220,6 +242,7 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Tokenizer
         system_prompt=_get(prompt, "system", "spec.prompt", str),
         user_template=template,
         source=source,
+        reads=tuple(sorted({version, *reads})),
     )
     for key in ("pad_token", "eos_token"):
         if getattr(spec, key) not in spec.chat_tokens:

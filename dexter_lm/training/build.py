@@ -7,12 +7,14 @@ import numpy as np
 from dexter_lm.modeling.configuration_dexter import DexterConfig
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
 from dexter_lm.modeling.processing_dexter import DexterProcessor, fit_grasp_tokenizer
-from dexter_lm.tokenizer.spec import load_spec
+from dexter_lm.tokenizer.grasp_tokenizer import GraspTokenizer
+from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
 from dexter_lm.tokenizer.text_tokenizer import (
     build_prompt,
     load_text_tokenizer,
     train_text_tokenizer,
 )
+from dexter_lm.training.augment import random_rotation, rotate_contacts, rotate_pose
 from dexter_lm.training.config import DataConfig, ModelConfig
 from dexter_lm.training.data import GraspRecords, ObjectClouds
 
@@ -28,18 +30,7 @@ def build_processor(
     else:
         texts = sorted({build_prompt(i, spec) for ins in records.instructions for i in ins})
         tokenizer = train_text_tokenizer(texts, vocab_size=model_cfg.text_vocab_size, spec=spec)
-    centres = np.stack([objects.centres[o] for o in records.object_ids])
-    pts, owners = [], []
-    for i, cs in enumerate(records.contacts):
-        for _, xyz in cs:
-            if xyz is not None:
-                pts.append(xyz)
-                owners.append(i)
-    if not pts:  # w/o-ER data without contacts: any non-degenerate range will do
-        pts, owners = [np.zeros(3), np.ones(3) * 0.1], [0, 0]
-    grasp_tok = fit_grasp_tokenizer(
-        records.actions, np.stack(pts), centres, centres[owners], records.layout, spec
-    )
+    grasp_tok = fit_statistics(model_cfg, data_cfg, records, objects, spec)
     return DexterProcessor(
         tokenizer,
         grasp_tok,
@@ -48,6 +39,52 @@ def build_processor(
         spec=spec,
         with_contacts=data_cfg.with_contacts,
     )
+
+
+# rotations drawn per training row when fitting the statistics of an augmented run
+AUGMENT_DRAWS = 4
+
+
+def fit_statistics(
+    model_cfg: ModelConfig,
+    data_cfg: DataConfig,
+    records: GraspRecords,
+    objects: ObjectClouds,
+    spec: TokenizerSpec,
+    seed: int = 0,
+) -> GraspTokenizer:
+    """The grasp tokenizer's statistics, fitted on the training split as training writes it:
+    in the centred frame, turned as the augmentation turns it, and, for anchored tokens, with
+    the contact positions dropped as training drops them (the residual is measured from the
+    contacts an answer actually carries)."""
+    rng = np.random.default_rng(seed)
+    draws = AUGMENT_DRAWS if data_cfg.rotation_augment != "none" else 1
+    actions, points, rows = [], [], []
+    for _ in range(draws):
+        for i, oid in enumerate(records.object_ids):
+            c = objects.centres[oid]
+            a = np.array(records.actions[i], dtype=np.float64)
+            a[:3] -= c
+            cs = [
+                (link, None if x is None else np.asarray(x) - c) for link, x in records.contacts[i]
+            ]
+            rot = random_rotation(rng, data_cfg.rotation_augment)
+            if rot is not None:
+                a, cs = rotate_pose(a, rot), rotate_contacts(cs, rot)
+            points += [x for _, x in cs if x is not None]
+            if data_cfg.position_dropout > 0:
+                keep = rng.random(len(cs)) >= data_cfg.position_dropout
+                cs = [(link, x if k else None) for (link, x), k in zip(cs, keep)]
+            actions.append(a)
+            rows.append(cs if data_cfg.with_contacts else [])
+    if not points:  # w/o-ER data without contacts: any non-degenerate range will do
+        points = [np.zeros(3), np.ones(3) * 0.1]
+    zero = np.zeros((len(actions), 3))
+    return fit_grasp_tokenizer(
+        np.stack(actions), np.stack(points), zero, np.zeros((len(points), 3)),
+        model_cfg.action_layout if records.layout == "dexter29" else records.layout, spec,
+        anchored_contacts=rows,
+    )  # fmt: skip
 
 
 def model_config(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterConfig:

@@ -21,6 +21,8 @@ from dexter_lm.io.atomic import atomic_write_text
 ATTN_IMPLEMENTATIONS = ("sdpa", "eager")
 MIXED_PRECISION = ("no", "bf16", "fp16")
 SCHEDULERS = ("cosine", "linear", "constant")
+ACTION_LAYOUTS = ("dexter29", "anchored29")
+ROTATION_AUGMENT = ("none", "z", "so3")
 
 
 def _require(cond: bool, name: str, value: Any, what: str) -> None:
@@ -47,6 +49,9 @@ class ModelConfig:
     point_hidden: int = 256
     coord_scale: float = 10.0
     attn_implementation: str = "sdpa"
+    # the action tokens' layout: "dexter29" (the paper's: palm position in the object frame)
+    # or "anchored29" (rotation, joints, then the position relative to the written contacts)
+    action_layout: str = "dexter29"
 
     def __post_init__(self) -> None:
         for name in (
@@ -81,6 +86,12 @@ class ModelConfig:
             f"expected one of {ATTN_IMPLEMENTATIONS}",
         )
         _require(self.coord_scale > 0, "model.coord_scale", self.coord_scale, "must be > 0")
+        _require(
+            self.action_layout in ACTION_LAYOUTS,
+            "model.action_layout",
+            self.action_layout,
+            f"expected one of {ACTION_LAYOUTS}",
+        )
         self.point_dims = [int(d) for d in self.point_dims]
         _require(
             bool(self.point_dims) and min(self.point_dims) >= 1,
@@ -134,6 +145,10 @@ class DataConfig:
     with_contacts: bool = True  # False: the paper's w/o-ER ablation (actions only)
     shuffle_contacts: bool = True
     position_dropout: float = 0.5  # per contact, training only
+    # examples turned about the object's centre, cloud, contacts and grasp together (the
+    # force and gravity protocols push along all six axes, so a turned grasp is as valid):
+    # "z" about the vertical, "so3" any rotation, "none" as stored
+    rotation_augment: str = "none"
 
     def __post_init__(self) -> None:
         _require(bool(self.split), "data.split", self.split, "expected a split name")
@@ -142,6 +157,12 @@ class DataConfig:
             "data.position_dropout",
             self.position_dropout,
             "expected a probability in [0, 1]",
+        )
+        _require(
+            self.rotation_augment in ROTATION_AUGMENT,
+            "data.rotation_augment",
+            self.rotation_augment,
+            f"expected one of {ROTATION_AUGMENT}",
         )
 
 
@@ -190,6 +211,10 @@ class TrainConfig:
     save_every: int = 1000
     keep_checkpoints: int = 0  # 0: keep all
     num_threads: int = 0  # torch intra-op threads per process; 0: leave torch's default
+    # bin tokens learn from soft, ordinal targets: a Gaussian of this width (in bins) over the
+    # neighbouring bins of the same kind (HL-Gauss), so a guess one bin off costs less than one
+    # a hundred bins off; 0: plain one-hot cross-entropy
+    bin_label_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "grad_accum", "log_every", "save_every"):
@@ -211,6 +236,9 @@ class TrainConfig:
             self.keep_checkpoints >= 0, "train.keep_checkpoints", self.keep_checkpoints, ">= 0"
         )
         _require(self.num_threads >= 0, "train.num_threads", self.num_threads, "must be >= 0")
+        _require(
+            self.bin_label_sigma >= 0, "train.bin_label_sigma", self.bin_label_sigma, ">= 0"
+        )
 
 
 @dataclass

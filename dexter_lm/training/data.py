@@ -21,6 +21,7 @@ import torch
 
 from dexter_lm.dataset import load as dataset_load
 from dexter_lm.modeling.processing_dexter import DexterProcessor
+from dexter_lm.training.augment import random_rotation
 from dexter_lm.training.config import DataConfig
 
 
@@ -144,6 +145,8 @@ class TrainingStream:
         ins = r.instructions[i]
         instruction = ins[int(rng.integers(len(ins)))] if len(ins) > 1 else ins[0]
         contacts = r.contacts[i] if self.data.with_contacts else None
+        kind = self.data.rotation_augment if self.train else "none"
+        rotation = random_rotation(rng, kind)
         return self.processor.build_example(
             self.objects.points[oid],
             instruction,
@@ -153,6 +156,7 @@ class TrainingStream:
             centre=self.objects.centres[oid],
             shuffle_contacts=self.train and self.data.shuffle_contacts,
             position_dropout=self.data.position_dropout if self.train else 0.0,
+            rotation=rotation,
         )
 
     def batch_positions(

@@ -34,6 +34,7 @@ from dexter_lm.training import checkpoint as ckpt
 from dexter_lm.training.build import build_model, build_processor
 from dexter_lm.training.config import RunConfig
 from dexter_lm.training.data import TrainingStream, load_grasps, load_objects
+from dexter_lm.training.losses import answer_loss
 
 logger = logging.getLogger(__name__)
 LOG_NAME = "train_log.jsonl"
@@ -147,6 +148,8 @@ def train(
         _truncate_log(log_path, start_step)
 
     t = cfg.train
+    sigma = t.bin_label_sigma
+    families = (processor.ids.pos_bins, processor.ids.action_bins)
     end = t.steps if stop_after is None else min(t.steps, int(stop_after))
     bar = tqdm(total=t.steps, initial=start_step, disable=not (progress and main), desc="train")
     tokens_done, t0, loss_value = 0, time.perf_counter(), float("nan")
@@ -162,7 +165,12 @@ def train(
             sync = micro == t.grad_accum - 1
             with acc.no_sync(model) if not sync else contextlib.nullcontext():
                 with acc.autocast():
-                    loss = model(**batch).loss
+                    if sigma > 0:
+                        inputs = {k: v for k, v in batch.items() if k != "labels"}
+                        logits = model(**inputs).logits
+                        loss = answer_loss(logits, batch["labels"], families, sigma)
+                    else:
+                        loss = model(**batch).loss
                 acc.backward(loss / t.grad_accum)
             step_loss += loss.detach() / t.grad_accum
             step_tokens += batch["attention_mask"].sum()

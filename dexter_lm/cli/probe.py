@@ -1,0 +1,197 @@
+"""The quality probe: what a model has learned, in minutes, on fixed rows of a dataset.
+
+Per split (default seen_val and unseen_obj):
+
+- **teacher-forced** (``tf_rows`` rows): the reference answer in context, the model's most likely
+  token at every answer position. The action is decoded from the reference contacts and the
+  predicted action tokens (for an anchored model, the palm position is solved from those
+  contacts exactly as at generation), so the errors say how well the model writes a grasp
+  given the contacts: palm translation (mm), palm rotation (deg), joints (mean |Δ|, rad), and
+  the contact positions it writes after the reference link tokens (mm);
+- **sampled** (``rows`` rows, one sample each at temperature 1, the row's instruction): the
+  error of the sampled grasp to the nearest reference grasp of the same object, and the raw
+  force-protocol success of that one sample (no refinement), optionally also refined.
+
+The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
+same rows.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dexter_lm.dataset import load_grasp_dataset
+from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.rotation import rotation_angle_between
+from dexter_lm.grasp.table import GraspTable
+from dexter_lm.refinement import GraspRefiner
+from eval.api import evaluate_grasps
+
+PROBE_SPLITS = ("seen_val", "unseen_obj")
+
+
+def probe_rows(split, n: int, seed: int = 0) -> list[dict]:
+    """The probe's fixed rows of a split: a seeded subset, in dataset order."""
+    idx = np.random.default_rng(seed).permutation(len(split))[:n]
+    return [split[int(i)] for i in sorted(idx)]
+
+
+def _contacts(row) -> list[tuple[str, np.ndarray]]:
+    return [(c["link"], np.asarray(c["point"], np.float64)) for c in (row["contacts"] or [])]
+
+
+def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
+    """Errors of the model's most likely answer tokens with the reference answer in context."""
+    pos_ids = set(processor.ids.pos_bins)
+    act_ids = set(processor.ids.action_bins)
+    t_err, r_err, j_err, c_err = [], [], [], []
+    rng = np.random.default_rng(0)
+    for start in range(0, len(rows), batch):
+        chunk = rows[start : start + batch]
+        examples = []
+        for r in chunk:
+            cloud = objects[r["object_id"]]
+            contacts = _contacts(r) if processor.with_contacts else None
+            ex = processor.build_example(
+                cloud.points, r["instruction"], np.asarray(r["grasp"], np.float64), contacts,
+                rng=rng, centre=cloud.points.astype(np.float64).mean(0),
+            )  # fmt: skip
+            examples.append(ex)
+        b = processor.collate(examples)
+        with torch.inference_mode():
+            logits = model(
+                input_ids=b["input_ids"], points=b["points"], attention_mask=b["attention_mask"]
+            ).logits
+        pred = logits[:, :-1].argmax(-1)  # predicts position t + 1
+        for k, (r, ex) in enumerate(zip(chunk, examples)):
+            ids = list(ex["input_ids"])
+            start_answer = next(i for i, lab in enumerate(ex["labels"]) if lab != -100)
+            mixed = list(ids)
+            pos_true, pos_pred = [], []
+            for i in range(start_answer, len(ids)):
+                tok = ids[i]
+                guess = int(pred[k, i - 1])
+                if tok in act_ids:
+                    mixed[i] = guess if guess in act_ids else tok
+                elif tok in pos_ids:
+                    pos_true.append(tok)
+                    pos_pred.append(guess if guess in pos_ids else tok)
+            g = processor.decode(mixed[start_answer:], ex["centre"])
+            ref = np.asarray(r["grasp"], np.float64)
+            t_err.append(np.linalg.norm(g.action[:3] - ref[:3]))
+            r_err.append(float(np.degrees(rotation_angle_between(g.action[3:7], ref[3:7]))))
+            j_err.append(float(np.abs(g.action[7:] - ref[7:]).mean()))
+            if pos_true:
+                gt = processor.grasp_tokenizer
+                width = gt.position_bin_width()
+                lookup = {t: i for i, t in enumerate(processor.ids.pos_bins)}
+                tb = np.array([lookup[t] for t in pos_true]).reshape(-1, 3)
+                pb = np.array([lookup[t] for t in pos_pred]).reshape(-1, 3)
+                c_err += list(np.linalg.norm((tb - pb) * width, axis=1))
+    return {
+        "n": len(rows),
+        "palm_translation_mm_median": 1e3 * float(np.median(t_err)),
+        "palm_translation_mm_mean": 1e3 * float(np.mean(t_err)),
+        "palm_rotation_deg_median": float(np.median(r_err)),
+        "joints_rad_mean": float(np.mean(j_err)),
+        "contact_position_mm_median": 1e3 * float(np.median(c_err)) if c_err else None,
+    }
+
+
+def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, float]:
+    """Translation (m), rotation (deg), joints (rad) to the nearest reference (by translation
+    plus rotation, 1 cm ~ 10 degrees)."""
+    dt = np.linalg.norm(refs[:, :3] - qpos[:3], axis=1)
+    dr = np.degrees(rotation_angle_between(np.repeat(qpos[None, 3:7], len(refs), 0), refs[:, 3:7]))
+    k = int(np.argmin(dt / 0.01 + dr / 10.0))
+    return float(dt[k]), float(dr[k]), float(np.abs(refs[k, 7:] - qpos[7:]).mean())
+
+
+def sampled(
+    model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
+    seed: int = 0,
+) -> dict:  # fmt: skip
+    """One sample per row: errors to the nearest reference grasp of its object; force success
+    raw (and refined)."""
+    refiner = GraspRefiner() if refine else None
+    raw_q, ref_q, errs = [], [], []
+    parsed = sampled_n = 0
+    cache: dict[str, GraspObject] = {}
+    for i, r in enumerate(rows):
+        oid = r["object_id"]
+        if oid not in cache:
+            c = objects[oid]
+            cache[oid] = GraspObject(c.points, c.normals, load_convex_pieces(c.mesh_path, c.scale))
+        opts = GenerationOptions(num_samples=1, refine=refine, seed=seed + i)
+        res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts, refiner)
+        raw_q.append(res.raw.grasps.qpos[0])
+        ref_q.append(res.grasps.grasps.qpos[0])
+        parsed += res.raw.stats["parsed"]
+        sampled_n += res.raw.stats["sampled"]
+        errs.append(_nearest_errors(raw_q[-1], references[oid]))
+    errs = np.asarray(errs)
+    out_stats = {
+        "n": len(rows),
+        "parse_rate": parsed / max(sampled_n, 1),
+        "nearest_translation_mm_median": 1e3 * float(np.median(errs[:, 0])),
+        "nearest_rotation_deg_median": float(np.median(errs[:, 1])),
+        "nearest_joints_rad_mean": float(np.mean(errs[:, 2])),
+    }
+    variants = [("raw", raw_q)] + ([("refined", ref_q)] if refine else [])
+    for name, qs in variants:
+        table = GraspTable(
+            grasps=Grasp(np.asarray(qs)),
+            object_id=[r["object_id"] for r in rows],
+            object_path=[objects[r["object_id"]].mesh_path for r in rows],
+            object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
+            grasp_id=[r["grasp_id"] for r in rows],
+            instruction=[r["instruction"] for r in rows],
+            source="dexter-lm",
+        )
+        info = evaluate_grasps(table, "force", workers=workers, out_dir=out / name,
+                               metrics=["penetration", "contact"])  # fmt: skip
+        a = info["aggregate"]
+        out_stats[f"success_{name}"] = a["success_rate"]
+        out_stats[f"reasons_{name}"] = a.get("reasons")
+        out_stats[f"contact_distance_mm_{name}"] = a.get("contact_distance_mm")
+        out_stats[f"max_penetration_mm_{name}"] = a.get("max_penetration_mm")
+    return out_stats
+
+
+def run_probe(
+    model_path: Path | None,
+    data_dir: Path,
+    out: Path,
+    *,
+    splits=PROBE_SPLITS,
+    rows: int = 24,
+    tf_rows: int = 64,
+    workers: int = 2,
+    refine: bool = False,
+    seed: int = 0,
+) -> dict:
+    t0 = time.perf_counter()
+    model, processor, model_dir = load_model(model_path)
+    data, objects = load_grasp_dataset(data_dir)
+    result: dict = {"model": str(model_dir), "splits": {}}
+    for split in splits:
+        if split not in data or len(data[split]) == 0:
+            raise ValueError(f"--splits: {split!r} is not a non-empty split of {data_dir}")
+        ds = data[split]
+        references: dict[str, np.ndarray] = {}
+        for oid, g in zip(ds["object_id"], ds["grasp"]):
+            references.setdefault(oid, []).append(g)
+        references = {k: np.asarray(v, np.float64) for k, v in references.items()}
+        tf = teacher_forced(model, processor, probe_rows(ds, tf_rows, seed), objects)
+        smp = sampled(model, processor, probe_rows(ds, rows, seed), objects, references,
+                      out / split, workers, refine, seed)  # fmt: skip
+        result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
+        print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
+    result["seconds"] = time.perf_counter() - t0
+    return result

@@ -1,0 +1,55 @@
+"""``dexter probe``: what a model has learned, in minutes, on fixed rows of a dataset."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+DESCRIPTION = """Measure a model quickly on fixed rows of a dataset's splits (default seen_val and
+unseen_obj), so that every change to the model is measured the same way before a long run:
+
+  teacher-forced  the reference answer in context, the most likely token at each position:
+                  palm translation (mm), rotation (deg), joints (rad), contact positions (mm)
+  sampled         one sample per row: error to the nearest reference grasp of the object, and
+                  the raw force-protocol success of that sample (--refine: also refined)
+
+Writes OUT/probe.json and the judged grasps under OUT/<split>/. The same --rows, --tf-rows and
+--seed pick the same rows for every model.
+
+Example:
+  dexter probe --model runs/model --data runs/data/dataset --out runs/probe_model
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument("--data", type=Path, required=True, help="dataset folder")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--splits", default="seen_val,unseen_obj", help="comma-separated")
+    parser.add_argument("--rows", type=int, default=24, help="sampled rows per split")
+    parser.add_argument("--tf-rows", type=int, default=64, help="teacher-forced rows per split")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
+
+
+def run(args: argparse.Namespace) -> int:
+    for name in ("rows", "tf_rows", "workers"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if not args.data.is_dir():
+        raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder")
+    if args.model is not None and not args.model.exists():
+        raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    splits = tuple(s for s in args.splits.split(",") if s)
+    from dexter_lm.cli.probe import run_probe
+    from dexter_lm.io.atomic import atomic_write_json
+
+    result = run_probe(
+        args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
+        workers=args.workers, refine=args.refine, seed=args.seed,
+    )  # fmt: skip
+    atomic_write_json(args.out / "probe.json", result)
+    print(json.dumps(result, indent=1))
+    return 0

@@ -1,0 +1,192 @@
+"""Where the palm must be for the hand's links to touch given points: the anchor solve.
+
+A grasp written as "which links touch the object where" plus the palm's rotation and the
+joints fixes the palm's position up to a little: the links must meet their contact points.
+:func:`solve_translation` finds that position from the hand's own geometry (its collision
+capsules and boxes, moved by forward kinematics) and the points alone; it never looks at the
+object. It is the decoding step of the anchored action encoding
+(:mod:`dexter_lm.tokenizer.anchored`), in which a model writes only a small residual for the
+palm position instead of the position itself.
+
+The solve is a point-to-surface alignment over translation only: start with the contact
+links' centres on their points (on average), then repeat: take each link's exact closest
+surface point to its point and take a Gauss-Newton step on the point-to-plane distances. With
+contacts whose normals span space it converges in a few rounds to the position where every
+contact sits on its link's surface; a direction no normal constrains (one contact, or contacts
+all facing one way) stays where the start put it, and the residual carries the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from dexter_lm.grasp.constants import POSE_DIM
+from dexter_lm.grasp.rotation import quat_to_matrix
+from dexter_lm.hand.kinematics import HandKinematics
+from dexter_lm.hand.model import ShadowHand
+from dexter_lm.hand.names import CONTACT_LINKS
+
+# links whose frame origins' mean is a pose's grasp middle, the anchor of a grasp that names
+# no contact point (it is put at the object's centre)
+MIDDLE_LINKS = ("rh_palm", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal",
+                "rh_thdistal")  # fmt: skip
+SOLVE_ROUNDS = 16
+DAMPING = 0.05  # of the normal equations: directions no normal constrains stay put
+MAX_STEP = 0.01  # m per round: a poorly constrained direction must not run away
+
+
+@dataclass(frozen=True)
+class _Geom:
+    kind: int  # mujoco.mjtGeom
+    size: np.ndarray  # (3,)
+    pos: np.ndarray  # (3,) in the link frame
+    rot: np.ndarray  # (3, 3) geom → link frame
+
+
+class HandShapes:
+    """The collision geoms of every contact link, for exact closest points on its surface."""
+
+    def __init__(self, hand: ShadowHand | None = None) -> None:
+        hand = hand or ShadowHand()
+        m = hand.model
+        self.geoms: list[list[_Geom]] = []
+        for link in CONTACT_LINKS:
+            geoms = []
+            for g in hand.collision_geoms[link]:
+                geoms.append(
+                    _Geom(
+                        int(m.geom_type[g]),
+                        m.geom_size[g].copy(),
+                        m.geom_pos[g].copy(),
+                        quat_to_matrix(m.geom_quat[g]),
+                    )  # fmt: skip
+                )
+            self.geoms.append(geoms)
+        self.centre = np.stack([np.mean([g.pos for g in gs], axis=0) for gs in self.geoms])
+
+    def closest(self, link: int, points: np.ndarray) -> np.ndarray:
+        """(N, 3) points in link ``link``'s frame → (N, 3) closest points on its surface (a
+        point inside the link goes to the nearest face)."""
+        best = np.full(len(points), np.inf)
+        out = np.zeros_like(points)
+        for g in self.geoms[link]:
+            p = (points - g.pos) @ g.rot  # geom frame
+            if g.kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+                r, h = g.size[0], g.size[1]
+                axis = np.zeros_like(p)
+                axis[:, 2] = np.clip(p[:, 2], -h, h)
+                d = p - axis
+                n = np.linalg.norm(d, axis=1, keepdims=True)
+                d = np.where(n > 1e-12, d / np.maximum(n, 1e-12), [[1.0, 0.0, 0.0]])
+                x = axis + r * d
+                dist = np.abs(n[:, 0] - r)
+            elif g.kind == mujoco.mjtGeom.mjGEOM_BOX:
+                e = g.size[:3]
+                x = np.clip(p, -e, e)
+                inside = np.all(np.abs(p) <= e, axis=1)
+                if inside.any():
+                    gap = e - np.abs(p[inside])
+                    ax = np.argmin(gap, axis=1)
+                    xi = p[inside].copy()
+                    rows = np.arange(len(xi))
+                    xi[rows, ax] = np.sign(xi[rows, ax] + 1e-300) * e[ax]
+                    x[inside] = xi
+                dist = np.linalg.norm(p - x, axis=1)
+            elif g.kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+                r = g.size[0]
+                n = np.linalg.norm(p, axis=1, keepdims=True)
+                x = r * np.where(n > 1e-12, p / np.maximum(n, 1e-12), [[1.0, 0.0, 0.0]])
+                dist = np.abs(n[:, 0] - r)
+            else:
+                raise RuntimeError(f"unsupported collision geom type {g.kind}")
+            better = dist < best
+            best = np.where(better, dist, best)
+            out[better] = (x @ g.rot.T + g.pos)[better]
+        return out
+
+
+class AnchorSolver:
+    """Builds the kinematics and shapes once; :meth:`translation` solves batches."""
+
+    def __init__(self, kinematics: HandKinematics | None = None, hand: ShadowHand | None = None):
+        self.kin = kinematics or HandKinematics(dtype=torch.float64)
+        self.shapes = HandShapes(hand)
+        self._middle = [CONTACT_LINKS.index(n) for n in MIDDLE_LINKS]
+
+    def link_frames(self, joints: np.ndarray) -> np.ndarray:
+        """(N, 22) joints → (N, L, 4, 4) each contact link's frame in the palm frame."""
+        joints = np.atleast_2d(np.asarray(joints, np.float64))
+        q = np.zeros((len(joints), POSE_DIM))
+        q[:, 3] = 1.0
+        q[:, 7:] = joints
+        with torch.no_grad():
+            poses = self.kin.forward(torch.as_tensor(q, dtype=self.kin.dtype), CONTACT_LINKS)
+        return np.stack([poses[link].double().numpy() for link in CONTACT_LINKS], axis=1)
+
+    def middle(self, frames: np.ndarray) -> np.ndarray:
+        """(N, L, 4, 4) link frames → (N, 3) the grasp middle in the palm frame."""
+        return frames[:, self._middle][:, :, :3, 3].mean(axis=1)
+
+    def translation(
+        self,
+        quat: np.ndarray,
+        joints: np.ndarray,
+        contacts: list[list[tuple[int, np.ndarray]]],
+        frames: np.ndarray | None = None,
+        rounds: int = SOLVE_ROUNDS,
+    ) -> np.ndarray:
+        """Palm positions (N, 3) for palm rotations ``quat`` (N, 4) wxyz and ``joints``
+        (N, 22) that put each row's contacts — (contact-link index, point) pairs, in the frame
+        the positions are wanted in — on their links' surfaces. A row without contacts gets
+        the position that puts its grasp middle at the frame's origin. ``frames``: the rows'
+        :meth:`link_frames`, when already computed."""
+        quat = np.atleast_2d(np.asarray(quat, np.float64))
+        n = len(quat)
+        if len(contacts) != n:
+            raise ValueError(f"contacts: {len(contacts)} lists for {n} poses")
+        R = quat_to_matrix(quat).reshape(n, 3, 3)
+        frames = self.link_frames(joints) if frames is None else frames
+        t = -np.einsum("nij,nj->ni", R, self.middle(frames))
+        rows = np.array([r for r, cs in enumerate(contacts) for _ in cs], dtype=np.int64)
+        if len(rows) == 0:
+            return t
+        links = np.array([li for cs in contacts for li, _ in cs], dtype=np.int64)
+        points = np.stack([np.asarray(p, np.float64) for cs in contacts for _, p in cs])
+        Tl = frames[rows, links]  # (P, 4, 4) link → palm
+        Rp = R[rows]
+        count = np.bincount(rows, minlength=n).astype(np.float64)
+        has = count > 0
+        # start: each link's geom centre on its point
+        centre = np.einsum("pij,pj->pi", Tl[:, :3, :3], self.shapes.centre[links]) + Tl[:, :3, 3]
+        gap = points - np.einsum("pij,pj->pi", Rp, centre)
+        t0 = np.zeros((n, 3))
+        np.add.at(t0, rows, gap)
+        t[has] = t0[has] / count[has, None]
+        for _ in range(rounds):
+            # contact points in each link's frame, their closest surface points, the gaps
+            u = np.einsum("pji,pj->pi", Rp, points - t[rows])  # palm frame
+            local = np.einsum("pji,pj->pi", Tl[:, :3, :3], u - Tl[:, :3, 3])
+            near = np.zeros_like(local)
+            for li in np.unique(links):
+                sel = links == li
+                near[sel] = self.shapes.closest(int(li), local[sel])
+            x = np.einsum("pij,pj->pi", Tl[:, :3, :3], near) + Tl[:, :3, 3]
+            gap = np.einsum("pij,pj->pi", Rp, u - x)  # object frame, along the surface normal
+            # Gauss-Newton on point-to-plane distances: each gap constrains the palm only along
+            # its normal, so the step is (sum n n^T)^-1 sum gap (damped where the normals leave
+            # a direction free: that direction is left where the start put it)
+            size = np.linalg.norm(gap, axis=1, keepdims=True)
+            normal = np.where(size > 1e-12, gap / np.maximum(size, 1e-12), 0.0)
+            A = np.zeros((n, 3, 3))
+            np.add.at(A, rows, normal[:, :, None] * normal[:, None, :])
+            b = np.zeros((n, 3))
+            np.add.at(b, rows, gap)
+            A += DAMPING * np.eye(3)
+            step = np.linalg.solve(A[has], b[has][..., None])[..., 0]
+            norm = np.linalg.norm(step, axis=1, keepdims=True)
+            t[has] += step * np.minimum(1.0, MAX_STEP / np.maximum(norm, 1e-12))
+        return t

@@ -1,0 +1,94 @@
+"""The anchored action encoding: a grasp written relative to the contacts before it.
+
+In the paper's format the action section carries the palm position in the object frame, which
+a small model learns only to a few centimetres. In the anchored layout (``anchored29`` in the
+spec) the answer is written in the order contacts → palm rotation → joints → position, and the
+position is only a residual ``r`` in the palm frame:
+
+    t = t_anchor(contacts, R, q) + R r
+
+where ``t_anchor`` (:class:`~dexter_lm.hand.anchor.AnchorSolver`) is the palm position that
+puts the contacts written (the links and their points, those with a position) on their links'
+surfaces, for the rotation ``R`` and joints ``q`` written. The object's geometry enters only
+through the contact points the model wrote; decoding reads nothing of the object. A grasp that
+names no contact point is anchored at the object's centre (its grasp middle there), and ``r``
+then carries the whole position.
+
+Vectors here are in the frame the contacts are given in (the processor's centred frame).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from dexter_lm.grasp.constants import POSE_DIM
+from dexter_lm.grasp.rotation import canonical_quat, quat_to_matrix
+from dexter_lm.hand.anchor import AnchorSolver
+from dexter_lm.hand.names import CONTACT_LINKS
+
+ANCHORED_LAYOUT = "anchored29"
+Contacts = Sequence[tuple[str, "np.ndarray | None"]]
+
+
+def _anchors(contacts: Contacts) -> list[tuple[int, np.ndarray]]:
+    """The contacts the solve can use: a link with a collision surface and a point."""
+    return [
+        (CONTACT_LINKS.index(link), np.asarray(xyz, np.float64))
+        for link, xyz in contacts
+        if xyz is not None and link in CONTACT_LINKS
+    ]
+
+
+class AnchoredEncoding:
+    """dexter29 ↔ anchored29, given each grasp's contacts. Link frames are cached per joint
+    vector: a training set encodes the same grasps epoch after epoch."""
+
+    def __init__(self, solver: AnchorSolver | None = None, cache_size: int = 200_000) -> None:
+        self.solver = solver or AnchorSolver()
+        self._frames: dict[bytes, np.ndarray] = {}
+        self._cache_size = cache_size
+
+    def _link_frames(self, joints: np.ndarray) -> np.ndarray:
+        keys = [j.tobytes() for j in joints]
+        missing = [i for i, k in enumerate(keys) if k not in self._frames]
+        if missing:
+            got = self.solver.link_frames(joints[missing])
+            if len(self._frames) + len(missing) > self._cache_size:
+                self._frames.clear()
+            for i, f in zip(missing, got):
+                self._frames[keys[i]] = f
+        return np.stack([self._frames[k] for k in keys])
+
+    def anchor(self, quat: np.ndarray, joints: np.ndarray, contacts: Sequence[Contacts]):
+        """(N, 3) anchor positions for rotations (N, 4) and joints (N, 22)."""
+        joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
+        frames = self._link_frames(joints)
+        return self.solver.translation(quat, joints, [_anchors(c) for c in contacts], frames)
+
+    def encode(self, actions: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
+        """(N, 29) dexter29 grasps and their contacts → (N, 29) anchored29 vectors."""
+        a = np.atleast_2d(np.asarray(actions, np.float64))
+        if a.shape[1] != POSE_DIM:
+            raise ValueError(f"actions: expected shape (N, {POSE_DIM}), got {a.shape}")
+        quat = canonical_quat(a[:, 3:7])
+        t0 = self.anchor(quat, a[:, 7:], contacts)
+        R = quat_to_matrix(quat).reshape(-1, 3, 3)
+        residual = np.einsum("nji,nj->ni", R, a[:, :3] - t0)  # palm frame
+        return np.concatenate([quat, a[:, 7:], residual], axis=1)
+
+    def decode(self, anchored: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
+        """(N, 29) anchored29 vectors and the contacts written with them → (N, 29) dexter29."""
+        v = np.atleast_2d(np.asarray(anchored, np.float64))
+        if v.shape[1] != POSE_DIM:
+            raise ValueError(f"anchored actions: expected shape (N, {POSE_DIM}), got {v.shape}")
+        quat = v[:, :4].copy()
+        tiny = np.linalg.norm(quat, axis=1) < 1e-6
+        quat[tiny] = [1.0, 0.0, 0.0, 0.0]
+        quat = canonical_quat(quat)
+        joints = v[:, 4:26]
+        t0 = self.anchor(quat, joints, contacts)
+        R = quat_to_matrix(quat).reshape(-1, 3, 3)
+        t = t0 + np.einsum("nij,nj->ni", R, v[:, 26:29])
+        return np.concatenate([t, quat, joints], axis=1)

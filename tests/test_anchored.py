@@ -1,0 +1,142 @@
+"""The anchored action encoding: the palm position solved from contacts, and everything that
+reads and writes it (spec layout, processor, ordinal loss, rotation augmentation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_to_matrix
+from dexter_lm.hand.anchor import AnchorSolver
+from dexter_lm.hand.model import ShadowHand
+from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.hand.surface import link_point_distance
+from dexter_lm.tokenizer.anchored import AnchoredEncoding
+from dexter_lm.tokenizer.spec import load_spec
+from dexter_lm.training.augment import random_rotation, rotate_contacts, rotate_pose
+from dexter_lm.training.losses import answer_loss, gaussian_bin_targets
+
+LINKS = ("rh_palm", "rh_ffdistal", "rh_mfdistal", "rh_thdistal", "rh_lfmiddle")
+
+
+@pytest.fixture(scope="module")
+def solver():
+    return AnchorSolver()
+
+
+@pytest.fixture(scope="module")
+def hand():
+    return ShadowHand()
+
+
+def _poses(n: int, seed: int, hand: ShadowHand) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q = np.zeros((n, 29))
+    q[:, :3] = rng.uniform(-0.1, 0.1, (n, 3))
+    q[:, 3:7] = axis_angle_to_quat(rng.normal(size=(n, 3)))
+    lo, hi = hand.joint_lower, hand.joint_upper
+    q[:, 7:] = lo + rng.uniform(0.2, 0.8, (n, 22)) * (hi - lo)
+    return q
+
+
+def _surface_contacts(q: np.ndarray, solver: AnchorSolver, links, seed: int):
+    """Points exactly on the given links' surfaces (closest points of random nearby points)."""
+    rng = np.random.default_rng(seed)
+    frames = solver.link_frames(q[:, 7:])
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    out = []
+    for n in range(len(q)):
+        row = []
+        for link in links:
+            li = CONTACT_LINKS.index(link)
+            T = frames[n, li]
+            local = solver.shapes.closest(li, rng.normal(scale=0.02, size=(1, 3)))[0]
+            palm = T[:3, :3] @ local + T[:3, 3]
+            row.append((link, R[n] @ palm + q[n, :3]))
+        out.append(row)
+    return out
+
+
+def test_solve_recovers_the_palm_from_points_on_the_links(solver, hand):
+    q = _poses(16, 0, hand)
+    contacts = _surface_contacts(q, solver, LINKS, 1)
+    got = AnchoredEncoding(solver).anchor(q[:, 3:7], q[:, 7:], contacts)
+    err = np.linalg.norm(got - q[:, :3], axis=1)
+    assert np.median(err) < 1e-4, err
+    # every contact lies on its link's surface at the solved position
+    solved = q.copy()
+    solved[:, :3] = got
+    d = [link_point_distance(solved[i : i + 1], link, p[None], hand=hand)[0]
+         for i, row in enumerate(contacts) for link, p in row]  # fmt: skip
+    assert np.median(d) < 1e-4
+
+
+def test_solve_without_points_puts_the_grasp_middle_at_the_origin(solver, hand):
+    q = _poses(3, 2, hand)
+    t = AnchoredEncoding(solver).anchor(q[:, 3:7], q[:, 7:], [[], [("rh_palm", None)], []])
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    middle = np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:]))) + t
+    np.testing.assert_allclose(middle, 0.0, atol=1e-12)
+
+
+def test_encode_decode_is_exact(solver, hand):
+    q = _poses(8, 3, hand)
+    contacts = _surface_contacts(q, solver, LINKS[:3], 4)
+    # move the palm a few mm off the contacts: that is the residual to carry
+    q[:, :3] += np.random.default_rng(5).normal(scale=0.004, size=(8, 3))
+    enc = AnchoredEncoding(solver)
+    v = enc.encode(q, contacts)
+    assert v.shape == (8, 29)
+    assert np.abs(v[:, 26:]).max() < 0.03  # the residual is millimetres, not the position
+    back = enc.decode(v, contacts)
+    np.testing.assert_allclose(back[:, :3], q[:, :3], atol=1e-9)
+    np.testing.assert_allclose(back[:, 7:], q[:, 7:], atol=0)
+
+
+def test_the_anchored_layout_is_in_the_spec_and_decodes_to_dexter29():
+    spec = load_spec()
+    layout = spec.layout("anchored29")
+    assert layout.anchored and layout.decodes_to == "dexter29"
+    assert layout.fields[:4] == ("qw", "qx", "qy", "qz") and layout.fields[-3:] == (
+        "rx",
+        "ry",
+        "rz",
+    )
+    assert 1 in spec.reads  # version-1 checkpoints (the paper's format) still load
+
+
+def test_hl_gauss_targets_and_loss():
+    soft = gaussian_bin_targets(torch.tensor([0, 100, 255]), 256, 1.5)
+    torch.testing.assert_close(soft.sum(1), torch.ones(3))
+    assert soft.argmax(1).tolist() == [0, 100, 255]
+    assert float(soft[1, 99]) == pytest.approx(float(soft[1, 101]), rel=1e-5)
+    # sigma 0 is plain cross-entropy; the soft loss prefers a near miss to a far one
+    logits = torch.zeros(1, 3, 20)
+    labels = torch.tensor([[-100, 12, 15]])
+    ce = torch.nn.functional.cross_entropy(logits[0, :-1], labels[0, 1:])
+    assert float(answer_loss(logits, labels)) == pytest.approx(float(ce))
+    family = list(range(10, 20))
+    near, far = logits.clone(), logits.clone()
+    near[0, 0, 13], far[0, 0, 19] = 8.0, 8.0  # predicting bin 3 / bin 9 for true bin 2
+    assert answer_loss(near, labels, [family], 1.0) < answer_loss(far, labels, [family], 1.0)
+    # one-hot CE cannot tell them apart
+    assert float(answer_loss(near, labels)) == pytest.approx(float(answer_loss(far, labels)))
+
+
+def test_rotation_augmentation_keeps_contacts_on_the_links(solver, hand):
+    q = _poses(4, 6, hand)
+    contacts = _surface_contacts(q, solver, LINKS[:2], 7)
+    rng = np.random.default_rng(8)
+    for kind in ("z", "so3"):
+        rot = random_rotation(rng, kind)
+        assert np.allclose(rot @ rot.T, np.eye(3)) and np.linalg.det(rot) == pytest.approx(1)
+        for n in range(len(q)):
+            turned = rotate_pose(q[n], rot)
+            for (link, p), (link2, p2) in zip(contacts[n], rotate_contacts(contacts[n], rot)):
+                before = link_point_distance(q[n : n + 1], link, p[None], hand=hand)[0]
+                after = link_point_distance(turned[None], link2, p2[None], hand=hand)[0]
+                assert after == pytest.approx(before, abs=1e-9)
+    assert random_rotation(rng, "none") is None
+    z = random_rotation(rng, "z")
+    np.testing.assert_allclose(z[2], [0, 0, 1], atol=1e-12)
