@@ -17,7 +17,7 @@ and each file a pickled dict::
     grasp_qpos     (29,)    the grasp
     squeeze_qpos   (29,)    the squeeze target
 
-Dexonomy's batched files carry ``(K, 29)`` stages (and ``(K, 7)`` poses); both are read. The
+Files holding several grasps as ``(K, 29)`` stages (and ``(K, 7)`` poses) are read too. The
 poses are the MuJoCo free joint of the Shadow Hand XML's root in the world plus 22 joints in
 Menagerie's numbering (layout ``dexonomy29``, :mod:`dexter_lm.grasp.layouts`); the importer
 brings them into the object frame and converts them to ``dexter29``.

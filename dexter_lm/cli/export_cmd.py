@@ -12,8 +12,9 @@ from eval.derive import DeriveRule
 DESCRIPTION = """Write a grasp table in another tool's layout, so that tool can judge the grasps.
 
 Formats:
-  dexonomy     DexGraspBench's layout (also read by `dexter import --format dexonomy`):
-  (or dexgraspbench)  OUT/graspdata/<object>/scaleXXX_pose000/<i>.npy, one grasp per file
+  dexonomy | dexgraspbench  (one format, two names)
+               DexGraspBench's layout (also read by `dexter import --format dexonomy`):
+               OUT/graspdata/<object>/scaleXXX_pose000/<i>.npy, one grasp per file
                (obj_path, obj_scale, obj_pose, pregrasp/grasp/squeeze_qpos in the world, the
                hand root and Menagerie joints of DexGraspBench's Shadow Hand), and
                OUT/objects/<object>/ object folders (urdf/meshes/convex_piece_*.obj,

@@ -15,9 +15,10 @@ table, or written beside it when the dataset's meshes must be merged or decompos
 Formats:
   dexgraspnet  a DexGraspNet release folder: dataset/<object>.npy + meshdata/<object>/coacd/
                decomposed.obj (the pieces DexGraspNet collides)
-  dexonomy     DexGraspBench / Dexonomy / BODex grasps in DexGraspBench's layout: a file, a
-  (or dexgraspbench)  folder, or an experiment folder (its graspdata/ is read), each .npy a
-               dict with obj_path (an object folder), obj_scale, obj_pose and pregrasp/grasp/
+  dexonomy | dexgraspbench  (one format, two names)
+               DexGraspBench / Dexonomy / BODex grasps in DexGraspBench's layout: a file, a
+               folder, or an experiment folder (its graspdata/ is read), each .npy a dict with
+               obj_path (an object folder), obj_scale, obj_pose and pregrasp/grasp/
                squeeze_qpos. The object's collision pieces are its urdf/meshes/convex_piece_
                *.obj, as DexGraspBench's simulator uses; relative obj_path values are tried
                against --mesh-root and every folder above each file
