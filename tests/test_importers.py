@@ -249,6 +249,15 @@ def test_dexonomy_bad_files(tmp_path):
         import_dexonomy(tmp_path / "missing")
 
 
+def test_a_bad_file_leaves_no_pieces_behind(tmp_path):
+    exp = _write_dgb_repo(tmp_path / "DGB", _grasps(2), IDENTITY)
+    f = sorted((exp / "graspdata").rglob("*.npy"))[-1]
+    np.save(f, {**np.load(f, allow_pickle=True).item(), "grasp_qpos": np.zeros(30)})
+    with pytest.raises(ValueError, match=r"1.npy: grasp_qpos has shape \(30,\)"):
+        import_dexonomy(exp, out_dir=tmp_path / "t")
+    assert not (tmp_path / "t").exists()
+
+
 def test_object_folder_whose_info_disagrees_is_flagged(tmp_path):
     folder = _write_object_folder(tmp_path / DGB_OBJECT, info_volume_factor=3.0)
     obj = read_object_folder(folder)

@@ -67,7 +67,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from data_prep.importers.common import path_ref
-from data_prep.objects.convex import convex_pieces, write_convex_obj
+from data_prep.objects.convex import convex_pieces
 from dexter_lm.geometry.convex_obj import load_convex_pieces, save_convex_pieces
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import dexonomy_world_to_object, from_layout, to_layout
@@ -249,12 +249,21 @@ def _content_name(pieces: list[Piece]) -> str:
 
 
 class _ObjectResolver:
-    """obj_path → (object id, table object_path, extra info), each folder read once."""
+    """obj_path → (object id, table object_path, extra info), each folder read once. The
+    pieces it must write wait in ``pending`` until every grasp file has been read, so a bad
+    file leaves nothing behind."""
 
     def __init__(self, out_dir: Path | None) -> None:
         self.out_dir = out_dir
         self.cache: dict[Path, tuple[str, str]] = {}
         self.info: dict[str, dict] = {}
+        self.pending: dict[Path, list[Piece]] = {}
+
+    def write_pending(self) -> None:
+        for target, pieces in self.pending.items():
+            if not target.is_file():
+                save_convex_pieces(target, pieces)
+        self.pending.clear()
 
     def __call__(self, obj_path: str, resolved: Path) -> tuple[str, str]:
         key = resolved.resolve()
@@ -270,8 +279,7 @@ class _ObjectResolver:
                 raise ValueError(f"obj_path {path}: an object folder needs out_dir for its pieces")
             name = f"convex-{_content_name(obj.pieces)}.obj"
             target = self.out_dir / "dexonomy_objects" / oid / name
-            if not target.is_file():
-                save_convex_pieces(target, obj.pieces)
+            self.pending[target] = obj.pieces
             ratio = obj.pieces_volume / obj.info_volume
             if not 1 / MASS_RATIO_WARN <= ratio <= MASS_RATIO_WARN:
                 warnings.warn(
@@ -298,7 +306,7 @@ class _ObjectResolver:
         target = self.out_dir / "objects" / oid / "convex.obj"
         if not target.is_file():
             loaded = trimesh.load(path, force="mesh", process=False)
-            write_convex_obj(target, convex_pieces(loaded))
+            self.pending[target] = convex_pieces(loaded)
         return oid, path_ref(target, self.out_dir)
 
 
@@ -388,6 +396,7 @@ def import_dexonomy(
         return from_layout(np.concatenate(stages[s]), "dexonomy29").qpos
 
     grasps = Grasp(cat("grasp_qpos"), cat("pregrasp_qpos"), cat("squeeze_qpos"))
+    objects.write_pending()
     return GraspTable(
         grasps=grasps,
         object_id=ids,
