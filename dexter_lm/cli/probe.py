@@ -60,7 +60,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
             contacts = _contacts(r) if processor.with_contacts else None
             ex = processor.build_example(
                 cloud.points, r["instruction"], np.asarray(r["grasp"], np.float64), contacts,
-                rng=rng, centre=cloud.points.astype(np.float64).mean(0),
+                rng=rng, centre=cloud.points.astype(np.float64).mean(0), normals=cloud.normals,
             )  # fmt: skip
             examples.append(ex)
         b = processor.collate(examples)

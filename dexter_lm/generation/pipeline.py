@@ -133,6 +133,7 @@ def generate_grasps(
         constrained=o.constrained,
         seed=o.seed,
         num_threads=o.num_threads,
+        normals=obj.normals,
     )
     seconds = {"sample": time.perf_counter() - t0}
     if not o.refine or len(raw.grasps) == 0:

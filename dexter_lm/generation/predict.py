@@ -122,6 +122,7 @@ def predict_grasps(
     max_new_tokens: int | None = None,
     max_contacts: int | None = None,
     num_threads: int | None = None,
+    normals: Any = None,
 ) -> GraspPrediction:
     """Sample ``num_samples`` grasps for one object cloud ``points`` (P, 3) in the object frame.
 
@@ -129,7 +130,8 @@ def predict_grasps(
     ablations): rows that fail to parse are then dropped and counted in ``stats``.
     ``max_contacts`` caps the contact section (default: every link at most once).
     ``num_threads``: torch threads while sampling; None picks one thread for a small model on
-    CPU (more only spin-wait), 0 leaves torch's setting.
+    CPU (more only spin-wait), 0 leaves torch's setting. ``normals`` (P, 3): the cloud's unit
+    normals, for a model that reads them (estimated from the cloud when not given).
     """
     threads = auto_threads(model) if num_threads is None else num_threads
     with torch_threads(threads), torch.inference_mode():
@@ -147,6 +149,7 @@ def predict_grasps(
             seed=seed,
             max_new_tokens=max_new_tokens,
             max_contacts=max_contacts,
+            normals=normals,
         )
 
 
@@ -165,6 +168,7 @@ def _sample(
     seed: int | None,
     max_new_tokens: int | None,
     max_contacts: int | None,
+    normals: Any = None,
 ) -> GraspPrediction:
     if num_samples < 1:
         raise ValueError(f"num_samples: must be >= 1, got {num_samples}")
@@ -181,7 +185,7 @@ def _sample(
     rng = np.random.default_rng(seed)
     gen = torch.Generator(device="cpu")
     gen.manual_seed(int(rng.integers(2**31)))
-    pts, centre = processor.prepare_points(points, rng)
+    pts, centre = processor.prepare_points(points, rng, normals=normals)
     prompt = processor.prompt_ids(instruction)
     schedule = steering_schedule(processor, steer, centre) if steer else []
     head = schedule[: schedule.index(FREE)] if FREE in schedule else list(schedule)

@@ -42,6 +42,8 @@ class DexterPointEncoderConfig(PreTrainedConfig):
     pointnet_dims: list[int] | tuple[int, ...] = (64, 128)
     hidden_size: int = 256
     initializer_range: float = 0.02
+    # features per input point: 3 (xyz) or 6 (xyz and the unit surface normal)
+    in_features: int = 3
 
     def __post_init__(self, **kwargs):
         if self.encoder_type not in POINT_ENCODER_TYPES:
@@ -52,6 +54,8 @@ class DexterPointEncoderConfig(PreTrainedConfig):
         for name in ("num_tokens", "group_size", "hidden_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"point_config.{name}: must be >= 1, got {getattr(self, name)}")
+        if self.in_features not in (3, 6):
+            raise ValueError(f"point_config.in_features: 3 or 6, got {self.in_features}")
         if not self.coord_scale > 0:
             raise ValueError(f"point_config.coord_scale: must be > 0, got {self.coord_scale}")
         self.pointnet_dims = [int(d) for d in self.pointnet_dims]

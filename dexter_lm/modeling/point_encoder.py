@@ -39,14 +39,21 @@ def farthest_point_sample(points: torch.Tensor, n: int) -> torch.Tensor:
     return idx
 
 
-def knn_group(points: torch.Tensor, centres: torch.Tensor, k: int) -> torch.Tensor:
-    """The k nearest points (B, N, k, 3) of each centre (B, N, 3), relative to the centre."""
+def knn_group(
+    points: torch.Tensor, centres: torch.Tensor, k: int, extra: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The k nearest points (B, N, k, 3) of each centre (B, N, 3), relative to the centre;
+    with ``extra`` (B, P, F) per-point features (normals), those of the same neighbours are
+    appended: (B, N, k, 3 + F)."""
     k = min(k, points.shape[1])
     d = torch.cdist(centres, points)  # (B, N, P)
     nn_idx = d.topk(k, dim=-1, largest=False).indices  # (B, N, k)
     b = points.shape[0]
-    grouped = points[torch.arange(b, device=points.device)[:, None, None], nn_idx]  # (B,N,k,3)
-    return grouped - centres.unsqueeze(2)
+    rows = torch.arange(b, device=points.device)[:, None, None]
+    grouped = points[rows, nn_idx] - centres.unsqueeze(2)  # (B, N, k, 3)
+    if extra is None:
+        return grouped
+    return torch.cat([grouped, extra[rows, nn_idx]], dim=-1)
 
 
 class PointEncoder(nn.Module):
@@ -63,7 +70,8 @@ class GroupedPointNetEncoder(PointEncoder):
         self.group_size = int(config.group_size)
         self.coord_scale = float(config.coord_scale)
         self.out_dim = int(config.hidden_size)
-        dims = [3, *config.pointnet_dims]
+        self.in_features = int(getattr(config, "in_features", 3))
+        dims = [self.in_features, *config.pointnet_dims]
         layers: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:]):
             layers += [nn.Linear(a, b), nn.LayerNorm(b), nn.GELU()]
@@ -75,13 +83,15 @@ class GroupedPointNetEncoder(PointEncoder):
         self.norm = nn.LayerNorm(self.out_dim)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        if points.ndim != 3 or points.shape[-1] != 3:
-            raise ValueError(f"points: expected shape (B, P, 3), got {tuple(points.shape)}")
-        x = points.float() * self.coord_scale  # (B, P, 3)
+        c = self.in_features
+        if points.ndim != 3 or points.shape[-1] != c:
+            raise ValueError(f"points: expected shape (B, P, {c}), got {tuple(points.shape)}")
+        x = points[..., :3].float() * self.coord_scale  # (B, P, 3)
         with torch.no_grad():
             idx = farthest_point_sample(x, self.num_tokens)  # (B, N)
         centres = x[torch.arange(x.shape[0], device=x.device)[:, None], idx]  # (B, N, 3)
-        groups = knn_group(x, centres, self.group_size)  # (B, N, k, 3)
+        extra = points[..., 3:].float() if c > 3 else None  # (B, P, 3) normals
+        groups = knn_group(x, centres, self.group_size, extra)  # (B, N, k, c)
         feats = self.point_mlp(groups).amax(dim=2)  # (B, N, dims[-1])
         tokens = self.group_proj(feats) + self.pos_mlp(centres)  # (B, N, C)
         return self.norm(tokens)

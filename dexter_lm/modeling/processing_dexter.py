@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from dexter_lm.geometry.normals import estimate_normals
 from dexter_lm.io.atomic import atomic_write_json
 from dexter_lm.tokenizer.anchored import AnchoredEncoding
 from dexter_lm.tokenizer.grasp_tokenizer import Contact, DecodedGrasp, GraspTokenizer
@@ -34,6 +35,7 @@ from dexter_lm.tokenizer.text_tokenizer import build_answer, build_prompt, load_
 from dexter_lm.training.augment import rotate_contacts, rotate_pose
 
 CONFIG_NAME = "dexter_processor.json"
+POINT_FEATURES = ("xyz", "xyz_normal")
 IGNORE_INDEX = -100
 
 
@@ -75,6 +77,7 @@ class DexterProcessor:
         num_visual_tokens: int = 64,
         spec: TokenizerSpec | None = None,
         with_contacts: bool = True,
+        point_features: str = "xyz",
     ) -> None:
         if int(num_points) < 1:
             raise ValueError(f"num_points: must be >= 1, got {num_points}")
@@ -90,6 +93,11 @@ class DexterProcessor:
         self.num_visual_tokens = int(num_visual_tokens)
         # False: a w/o-ER model (answers are the action section only)
         self.with_contacts = bool(with_contacts)
+        # "xyz": the points alone; "xyz_normal": each point with its unit surface normal
+        if point_features not in POINT_FEATURES:
+            raise ValueError(f"point_features: expected one of {POINT_FEATURES}, got "
+                             f"{point_features!r}")  # fmt: skip
+        self.point_features = point_features
         # the tokens' layout, and the layout grasps come in and go out in (the same, unless
         # the tokens are anchored: then they decode into the layout they are anchored from)
         self.layout = grasp_tokenizer.layout
@@ -138,27 +146,45 @@ class DexterProcessor:
         """(3,) mean of the full cloud: the origin of the model's centred frame."""
         return check_points(points).mean(axis=0)
 
+    def sample_indices(self, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
+        """``num_points`` indices into a cloud of ``n``: a random subset (with repeats only if
+        the cloud is smaller)."""
+        rng = rng if rng is not None else np.random.default_rng(0)
+        if n >= self.num_points:
+            return rng.choice(n, self.num_points, replace=False)
+        return np.concatenate([rng.permutation(n), rng.integers(0, n, self.num_points - n)])
+
     def sample_points(self, points: Any, rng: np.random.Generator | None = None) -> np.ndarray:
         """(P, 3) → (num_points, 3) float64, a random subset (with repeats only if P is small)."""
         pts = check_points(points)
-        rng = rng if rng is not None else np.random.default_rng(0)
-        p = len(pts)
-        if p >= self.num_points:
-            idx = rng.choice(p, self.num_points, replace=False)
-        else:
-            idx = np.concatenate([rng.permutation(p), rng.integers(0, p, self.num_points - p)])
-        return pts[idx]
+        return pts[self.sample_indices(len(pts), rng)]
+
+    @property
+    def point_dim(self) -> int:
+        """Features per point the model reads: 3 (xyz) or 6 (xyz and normal)."""
+        return 6 if self.point_features == "xyz_normal" else 3
 
     def prepare_points(
         self,
         points: Any,
         rng: np.random.Generator | None = None,
         centre: np.ndarray | None = None,
+        normals: Any = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Sampled, centred float32 cloud (num_points, 3) and the centre (3,) it was shifted by."""
+        """Sampled, centred float32 cloud (num_points, point_dim) and the centre (3,) it was
+        shifted by. A model that reads normals takes them from ``normals`` (P, 3), or estimates
+        them from the cloud when they are not given."""
         pts = check_points(points)
         c = self.object_centre(pts) if centre is None else np.asarray(centre, dtype=np.float64)
-        return (self.sample_points(pts, rng) - c).astype(np.float32), c
+        idx = self.sample_indices(len(pts), rng)
+        xyz = pts[idx] - c
+        if self.point_features == "xyz":
+            return xyz.astype(np.float32), c
+        nrm = estimate_normals(pts) if normals is None else check_points(normals, "normals")
+        if len(nrm) != len(pts):
+            raise ValueError(f"normals: {len(nrm)} for {len(pts)} points")
+        nrm = nrm[idx] / np.linalg.norm(nrm[idx], axis=1, keepdims=True).clip(1e-12)
+        return np.concatenate([xyz, nrm], axis=1).astype(np.float32), c
 
     # -- frames ---------------------------------------------------------------------------------
 
@@ -223,6 +249,7 @@ class DexterProcessor:
         shuffle_contacts: bool = False,
         position_dropout: float = 0.0,
         rotation: np.ndarray | None = None,
+        normals: Any = None,
     ) -> dict[str, Any]:
         """One training example; ``action`` (data layout) and ``contacts`` in the object frame.
 
@@ -234,7 +261,7 @@ class DexterProcessor:
         rng = rng if rng is not None else np.random.default_rng(0)
         if not self.with_contacts:
             contacts = None
-        pts, c = self.prepare_points(points, rng, centre)
+        pts, c = self.prepare_points(points, rng, centre, normals)
         a = self.centre_action(action, c)
         cs = None
         if contacts is not None:
@@ -249,7 +276,8 @@ class DexterProcessor:
                 raise ValueError(f"rotation: augmentation needs dexter29 data, not "
                                  f"{self.data_layout.name!r}")  # fmt: skip
             rot = np.asarray(rotation, dtype=np.float64)
-            pts = (pts.astype(np.float64) @ rot.T).astype(np.float32)
+            turned = pts.astype(np.float64).reshape(len(pts), -1, 3) @ rot.T  # xyz (, normal)
+            pts = turned.reshape(len(pts), -1).astype(np.float32)
             a = rotate_pose(a, rot)
             cs = None if cs is None else rotate_contacts(cs, rot)
         prompt = self.prompt_ids(instruction)
@@ -315,6 +343,7 @@ class DexterProcessor:
             "num_visual_tokens": self.num_visual_tokens,
             "centre": "mean",
             "with_contacts": self.with_contacts,
+            "point_features": self.point_features,
             "spec_version": self.spec.version,
         }
 
@@ -349,6 +378,7 @@ class DexterProcessor:
             num_visual_tokens=int(cfg["num_visual_tokens"]),
             spec=spec,
             with_contacts=bool(cfg.get("with_contacts", True)),
+            point_features=str(cfg.get("point_features", "xyz")),
         )
 
 

@@ -7,22 +7,10 @@ from dataclasses import replace
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
+from dexter_lm.geometry.normals import estimate_normals  # noqa: F401  (re-exported)
 from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_multiply, quat_to_matrix
 from dexter_lm.hand.templates import TEMPLATES, GraspTemplate
-
-
-def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
-    """Unit normals of a cloud by local PCA, turned away from the cloud's centre."""
-    pts = np.asarray(points, dtype=np.float64)
-    _, idx = cKDTree(pts).query(pts, k=min(k, len(pts)))
-    nb = pts[idx] - pts[idx].mean(axis=1, keepdims=True)
-    _, _, vt = np.linalg.svd(nb, full_matrices=False)
-    n = vt[:, -1]
-    flip = np.sum(n * (pts - pts.mean(axis=0)), axis=1) < 0
-    n[flip] *= -1
-    return n
 
 
 def axis_angle_matrix(v: torch.Tensor) -> torch.Tensor:

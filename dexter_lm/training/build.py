@@ -38,6 +38,7 @@ def build_processor(
         num_visual_tokens=model_cfg.num_visual_tokens,
         spec=spec,
         with_contacts=data_cfg.with_contacts,
+        point_features="xyz_normal" if model_cfg.point_normals else "xyz",
     )
 
 

@@ -52,6 +52,8 @@ class ModelConfig:
     # the action tokens' layout: "dexter29" (the paper's: palm position in the object frame)
     # or "anchored29" (rotation, joints, then the position relative to the written contacts)
     action_layout: str = "dexter29"
+    # the point encoder reads each point's unit surface normal beside its position
+    point_normals: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -108,6 +110,7 @@ class ModelConfig:
             "pointnet_dims": list(self.point_dims),
             "hidden_size": self.point_hidden,
             "coord_scale": self.coord_scale,
+            "in_features": 6 if self.point_normals else 3,
         }
 
     def text_config(

@@ -12,7 +12,7 @@ sees exactly the data an uninterrupted one would, with no sampler state to save.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,7 @@ class GraspRecords:
 class ObjectClouds:
     points: dict[str, np.ndarray]  # object_id → (P, 3) float32
     centres: dict[str, np.ndarray]  # object_id → (3,) mean of the full cloud
+    normals: dict[str, np.ndarray | None] = field(default_factory=dict)  # (P, 3) or None
 
 
 def load_objects(data_dir: str | Path) -> ObjectClouds:
@@ -50,7 +51,10 @@ def load_objects(data_dir: str | Path) -> ObjectClouds:
     clouds = dataset_load.load_objects(data_dir)
     points = {oid: c.points for oid, c in clouds.items()}
     centres = {oid: c.points.astype(np.float64).mean(axis=0) for oid, c in clouds.items()}
-    return ObjectClouds(points, centres)
+    # a dataset without normals stores zeros: the processor estimates them when it needs them
+    normals = {oid: c.normals if np.abs(c.normals).sum() > 0 else None
+               for oid, c in clouds.items()}  # fmt: skip
+    return ObjectClouds(points, centres, normals)
 
 
 def load_grasps(data_dir: str | Path, split: str = "train") -> GraspRecords:
@@ -157,6 +161,7 @@ class TrainingStream:
             shuffle_contacts=self.train and self.data.shuffle_contacts,
             position_dropout=self.data.position_dropout if self.train else 0.0,
             rotation=rotation,
+            normals=self.objects.normals.get(oid),
         )
 
     def batch_positions(
