@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dexter_lm.io.paths import check_not_nested, check_output_dir
+
 DESCRIPTION = """Build a training dataset (HF datasets on disk) from grasp tables.
 
 Rows without contacts are annotated (MuJoCo, --threshold), rows without an instruction get
@@ -48,6 +50,18 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.dataset.build import BuildConfig, build_dataset
 
     objects = None if str(args.objects).lower() in ("", "none") else Path(args.objects)
+    check_output_dir(args.out, "--out", {"--tables": args.tables, "--objects": objects})
+    # an existing dataset at --out is replaced as a whole: an input inside it would be deleted
+    for table in args.tables:
+        if args.out.exists() and Path(table).resolve().is_relative_to(args.out.resolve()):
+            raise ValueError(
+                f"--tables: {str(table)!r} lies inside --out {str(args.out)!r}, which the "
+                "build replaces; move it or choose another --out"
+            )
+    if objects is not None:
+        check_not_nested(args.out, "--out", objects, "--objects")
+    if args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     types = tuple(t.strip() for t in args.unseen_grasp_types.split(",") if t.strip())
     held = tuple(o.strip() for o in args.hold_out.split(",") if o.strip())
     cfg = BuildConfig(

@@ -8,6 +8,7 @@ import os
 from pathlib import Path
 
 from dexter_lm.io.atomic import atomic_path
+from dexter_lm.io.paths import check_output_file
 
 DESCRIPTION = """Annotate per-link contact points (object frame) of every grasp in a grasp table.
 
@@ -41,6 +42,17 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.contacts import annotate_table, contact_stats
     from dexter_lm.grasp.table import read_grasp_table, write_grasp_table
 
+    if not args.threshold > 0:
+        raise ValueError(
+            f"--threshold: must be a positive distance in metres, got {args.threshold}"
+        )
+    check_output_file(args.out, "--out", {"--table": args.table})
+    if args.points_out is not None:
+        check_output_file(
+            args.points_out, "--points-out", {"--table": args.table, "--out": args.out}
+        )
+    if args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     table = read_grasp_table(args.table)
     start = time.perf_counter()
     out, results = annotate_table(

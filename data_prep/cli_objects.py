@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
+
+from dexter_lm.io.paths import check_not_nested, check_output_dir
 
 DESCRIPTION = """\
 Build an object store: for every object a mesh in metres with its parts, convex pieces (CoACD,
@@ -74,7 +75,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
     """(object_id, kind, payload) for every object the command should produce."""
-    from data_prep.objects.mesh_import import find_meshes, mesh_object_id
+    from data_prep.objects.mesh_import import MESH_SUFFIXES, find_meshes, mesh_object_id
     from data_prep.objects.procedural import FAMILIES
 
     if args.per_family < 0:
@@ -85,6 +86,13 @@ def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     if args.points < 1:
         raise ValueError(f"--points: must be >= 1, got {args.points}")
+    if args.mesh_scale is not None and not args.mesh_scale > 0:
+        raise ValueError(f"--mesh-scale: must be a positive number, got {args.mesh_scale}")
+
+    check_output_dir(args.out, "--out", {})
+    if args.mesh_dir is not None:
+        # the store's own mesh.obj files would be imported as new objects on the next run
+        check_not_nested(args.out, "--out", args.mesh_dir, "--mesh-dir")
     spec = args.families if args.families is not None else (None if args.mesh_dir else "all")
     families: list[str] = []
     if spec:
@@ -101,8 +109,14 @@ def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
         for seed in range(args.seed, args.seed + args.per_family):
             tasks.append((f"{family}-{seed:05d}", "family", (family, seed)))
     if args.mesh_dir is not None:
-        for path in find_meshes(args.mesh_dir):
+        meshes = find_meshes(args.mesh_dir)
+        if not meshes:
+            raise ValueError(f"--mesh-dir: no mesh files ({', '.join(MESH_SUFFIXES)}) below "
+                             f"{str(args.mesh_dir)!r}")  # fmt: skip
+        for path in meshes:
             tasks.append((mesh_object_id(path, args.mesh_dir), "mesh", str(path)))
+    if not tasks:
+        raise ValueError("nothing to build: --per-family 0 and no --mesh-dir")
     return tasks
 
 
@@ -122,10 +136,15 @@ def _work(task, out, mesh_dir, mesh_scale, n_points, seed, coacd, cache_dir):
         record, convex_s = make_record(
             asset, n_points=n_points, seed=seed, coacd=coacd, cache_dir=cache_dir
         )
-    except ValueError as err:
-        return object_id, 0.0, 0, str(err)
+    except (ValueError, MemoryError) as err:  # a bad or too large mesh costs its object only
+        return object_id, 0.0, 0, str(err) or type(err).__name__
     ObjectStore(out).write(record)
     return object_id, convex_s, len(record.convex), None
+
+
+def _work_star(task_and_common: tuple) -> tuple:
+    task, *common = task_and_common
+    return _work(task, *common)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -157,11 +176,16 @@ def run(args: argparse.Namespace) -> int:
             results.append(_work(task, *common))
             bar.update()
     else:
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            futures = [pool.submit(_work, task, *common) for task in todo]
-            for fut in futures:
-                results.append(fut.result())
-                bar.update()
+        from dexter_lm.parallel import TaskFailed, run_tasks
+
+        # a worker that dies (out of memory on a huge mesh) costs its object, not the run
+        for index, result in run_tasks(
+            _work_star, [(t, *common) for t in todo], workers=args.workers
+        ):
+            if isinstance(result, TaskFailed):
+                result = (todo[index][0], 0.0, 0, f"{result.reason}: {result.message}")
+            results.append(result)
+            bar.update()
     bar.close()
     store.write_index()
     refused = [(oid, err) for oid, _, _, err in results if err]
@@ -174,4 +198,8 @@ def run(args: argparse.Namespace) -> int:
         f"in {time.perf_counter() - start:.1f} s (convex pieces {mean_convex:.2f} s/object); "
         f"store: {args.out} ({len(store.ids())} objects)"
     )
+    if not store.ids():
+        print(f"dexter prep objects: error: the store {str(args.out)!r} holds no object: every "
+              "one was refused (reasons above)", file=sys.stderr)  # fmt: skip
+        return 2
     return 0

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dexter_lm.io.paths import check_output_dir
+
 DESCRIPTION = """Run a data recipe from configs/: objects, grasp synthesis, then the dataset
 build (contacts and instructions included). Every step resumes, so rerunning after a kill
 continues. The dataset lands in OUT/dataset.
@@ -26,8 +28,11 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.recipe import Recipe, run_recipe
 
     recipe = Recipe.load(args.recipe)
-    if args.workers:
+    if args.workers is not None:
+        if args.workers < 1:
+            raise ValueError(f"--workers: must be >= 1, got {args.workers}")
         recipe.workers = args.workers
+    check_output_dir(args.out, "--out", {"recipe": args.recipe})
     summary = run_recipe(recipe, args.out)
     print(json.dumps(summary, indent=1))
     return 0

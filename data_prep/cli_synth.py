@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from dexter_lm.io.paths import check_output_dir
+
 DESCRIPTION = """Synthesize grasps for every object of an object store (from `dexter prep
 objects`) and every grasp type: sample placements, close the fingers kinematically, keep only
 grasps that pass the force-protocol simulation test (eval's success test).
@@ -50,8 +52,14 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.synth.runner import plan_units, run_synthesis
     from dexter_lm.hand.templates import TEMPLATES
 
-    if args.attempts < 1 or args.chunks < 1 or args.workers < 1:
-        raise ValueError("--attempts, --chunks and --workers must be >= 1")
+    for name in ("attempts", "chunks", "workers"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name}: must be >= 1, got {getattr(args, name)}")
+    if args.max_objects is not None and args.max_objects < 1:
+        raise ValueError(f"--max-objects: must be >= 1, got {args.max_objects}")
+    if args.timeout is not None and not args.timeout > 0:
+        raise ValueError(f"--timeout: must be > 0 seconds, got {args.timeout}")
+    check_output_dir(args.out, "--out", {"--objects": args.objects})
     store = ObjectStore(args.objects)
     ids = store.ids()
     if not ids:
@@ -60,8 +68,6 @@ def run(args: argparse.Namespace) -> int:
         ids = ids[: args.max_objects]
     types = list(TEMPLATES) if args.types == "all" else [t.strip() for t in args.types.split(",")]
     units = plan_units([store.path(i) for i in ids], types, args.chunks, args.attempts, args.seed)
-    if args.timeout is not None and not args.timeout > 0:
-        raise ValueError(f"--timeout: must be > 0 seconds, got {args.timeout}")
     report = run_synthesis(units, args.out, workers=args.workers, timeout=args.timeout)
     print(json.dumps({k: v for k, v in report.items() if k != "per_type"}, indent=1))
     print(f"{'grasp type':22s} {'attempts':>8s} {'kept':>6s} {'yield':>7s}")

@@ -51,10 +51,13 @@ class Recipe:
     build: BuildStep = field(default_factory=BuildStep)
 
     def __post_init__(self) -> None:
+        _check_types(self, "")
         if self.workers < 1:
             raise ValueError(f"workers: must be >= 1, got {self.workers}")
         for name, cls in (("objects", ObjectsStep), ("synth", SynthStep), ("build", BuildStep)):
             value = getattr(self, name)
+            if value is None:
+                value = {}
             if isinstance(value, dict):
                 known = {f.name for f in fields(cls)}
                 unknown = set(value) - known
@@ -62,20 +65,46 @@ class Recipe:
                     raise ValueError(
                         f"{name}: unknown keys {sorted(unknown)}; known {sorted(known)}"
                     )
-                setattr(self, name, cls(**value))
+                value = cls(**value)
+                _check_types(value, f"{name}.")
+                setattr(self, name, value)
+            elif not isinstance(value, cls):
+                raise ValueError(f"{name}: expected a mapping of its keys, got {value!r}")
 
     @classmethod
     def load(cls, path: str | Path) -> Recipe:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"recipe not found: {path}")
-        data = yaml.safe_load(path.read_text()) or {}
+        try:
+            data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        except (yaml.YAMLError, UnicodeDecodeError) as err:
+            raise ValueError(f"{path}: not a valid YAML recipe ({err})") from None
         if not isinstance(data, dict):
             raise ValueError(f"{path}: a recipe is a mapping of steps")
         unknown = set(data) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
-        return cls(**data)
+        try:
+            return cls(**data)
+        except ValueError as err:
+            raise ValueError(f"{path}: {err}") from None
+
+
+_TYPES = {"int": (int,), "float": (int, float), "str": (str,), "bool": (bool,)}
+
+
+def _check_types(step: object, prefix: str) -> None:
+    """Each plain field of a step holds its annotated type (a YAML ``workers: two`` is named
+    here, not met later as a comparison of a string with a number)."""
+    for f in fields(step):
+        allowed = _TYPES.get(str(f.type))
+        value = getattr(step, f.name)
+        if allowed is None:
+            continue
+        ok = isinstance(value, allowed) and (bool in allowed or not isinstance(value, bool))
+        if not ok:
+            raise ValueError(f"{prefix}{f.name}: expected {f.type}, got {value!r}")
 
 
 def _call(module_name: str, argv: list[str]) -> None:
@@ -85,8 +114,9 @@ def _call(module_name: str, argv: list[str]) -> None:
     parser = argparse.ArgumentParser(prog=module_name)
     module.add_arguments(parser)
     code = module.run(parser.parse_args(argv))
-    if code:
-        raise RuntimeError(f"{module_name} failed with exit code {code}")
+    if code:  # the step has printed why; stop here, later steps would read its missing output
+        step = module_name.rsplit("_", 1)[-1]
+        raise ValueError(f"recipe step {step!r} failed (exit code {code}; its message is above)")
 
 
 def run_recipe(recipe: Recipe, out: str | Path) -> dict:

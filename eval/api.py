@@ -107,6 +107,7 @@ def evaluate_grasps(
     progress: bool = False,
     render: int = 0,
     feature_fn=None,
+    start_method: str | None = None,
 ) -> dict:
     """Judge a grasp table (object, path or list of items); returns the ``eval_info`` dict.
 
@@ -119,7 +120,7 @@ def evaluate_grasps(
     config = config or ProtocolConfig(protocol)
     records = evaluate_items(
         items, config, rule=rule, metrics=enabled, workers=workers, out_dir=out_dir,
-        progress=progress,
+        progress=progress, start_method=start_method,
     )  # fmt: skip
     sets = set_metrics_per_object(items, ref_items, enabled, feature_fn)
     settings = {

@@ -6,6 +6,8 @@ import argparse
 import os
 from pathlib import Path
 
+from dexter_lm.io.paths import check_output_dir
+
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco: offscreen renders
 
 DESCRIPTION = """Judge every grasp of a grasp table in MuJoCo simulation.
@@ -23,6 +25,11 @@ Examples:
   dexter eval grasps.parquet --protocol gravity --out runs/eval_grav --no-pfid --render 4
   dexter eval gen.parquet --reference data.parquet --metrics chamfer coverage diversity --out d
 """
+
+
+# files written into --out besides results_<protocol>.jsonl (never over an input)
+OUTPUTS = ("eval_info.json", "summary.md", "success_by_object.png", "success_by_grasp_type.png",
+           "penetration_hist.png")  # fmt: skip
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,14 +56,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--delta", type=float, default=0.1, help="squeeze step of the derive rule (0.1, calibrated)"
     )
-    parser.add_argument("--timeout", type=float, default=60.0, help="seconds per grasp (60)")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=60.0,
+        help="seconds of simulation per grasp before it fails as 'timeout' (60); a worker "
+        "that dies or gives no result for its chunk in time is replaced and its grasps retried",
+    )
     parser.add_argument(
         "--limit",
         type=int,
         default=None,
         help="judge a fixed random subset of this many grasps (seed 0)",
     )
-    parser.add_argument("--start-method", choices=("fork", "spawn", "forkserver"), default=None)
+    parser.add_argument(
+        "--start-method",
+        choices=("fork", "spawn", "forkserver"),
+        default=None,
+        help="how worker processes start (default: the platform's)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     for name in names():
         parser.add_argument(
@@ -80,6 +98,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     if args.render < 0:
         raise ValueError(f"--render: must be >= 0, got {args.render}")
+    for name in ("timeout", "delta"):
+        value = getattr(args, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"--{name}: must be a positive number, got {value}")
+    check_output_dir(
+        args.out, "--out", {"grasps table": args.grasps, "--reference": args.reference},
+        writes=OUTPUTS + (f"results_{args.protocol}.jsonl",),
+    )  # fmt: skip
     items = read_items(args.grasps)
     if args.limit is not None:
         if args.limit < 1:
@@ -100,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         config=config,
         progress=not args.quiet,
         render=args.render,
+        start_method=args.start_method,
     )
     print((args.out / "summary.md").read_text())
     print(f"wrote {args.out / 'eval_info.json'}")

@@ -28,7 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
-from dexter_lm.grasp.table import GraspTable
+from dexter_lm.grasp.table import GraspTable, check_rows, read_table_checked
 from dexter_lm.parallel import TaskFailed, run_tasks
 from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
@@ -65,15 +65,15 @@ def items_from_table(table: GraspTable) -> list[EvalItem]:
 def read_items(path: str | Path) -> list[EvalItem]:
     """Read a grasp table leniently: rows with NaN poses become items (and failed verdicts)
     instead of refusing the whole table, as :func:`read_grasp_table` rightly does for data."""
-    import pyarrow.parquet as pq
-
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grasp table not found: {path}")
-    cols = pq.read_table(path).to_pydict()
+    arrow = read_table_checked(path)
+    if arrow.num_rows == 0:
+        raise ValueError(f"{path}: the grasp table is empty (no rows): nothing to evaluate")
+    cols = arrow.to_pydict()
     for name in ("grasp_id", "object_id", "object_path", "object_scale", "grasp"):
         if name not in cols:
             raise ValueError(f"{path}: missing column {name!r}")
+    check_rows(cols, path)
     layouts = set(cols.get("layout", ["dexter29"]))
     if layouts != {"dexter29"}:
         raise ValueError(f"{path}: unsupported layout(s) {sorted(layouts)}; expected dexter29")

@@ -110,10 +110,21 @@ def is_convex(mesh: trimesh.Trimesh, tolerance: float = 0.02) -> bool:
     return hull > 0 and abs(mesh.volume) >= (1 - tolerance) * hull
 
 
+# faces x hull facets the exact test of :func:`faces_on_hull` may compute: it is a dense
+# product, so a scanned mesh of hundreds of thousands of faces would need hours and, unblocked,
+# hundreds of GiB; such a piece is taken as not convex (decomposing it is always correct)
+FACES_ON_HULL_BUDGET = 400_000_000
+_BLOCK = 4_000_000  # entries per block of the product (32 MB of float64)
+
+
 def faces_on_hull(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-3) -> bool:
     """Every face lies on the piece's convex hull (its centroid within ``tolerance`` of the
     hull's surface): true of a hull, false of a cup's inside or an L's inner corner. Unlike
-    :func:`is_convex` it needs no watertight mesh, so it judges pieces read back from an OBJ."""
+    :func:`is_convex` it needs no watertight mesh, so it judges pieces read back from an OBJ.
+
+    Memory stays bounded (the test runs in blocks and stops at the first face off the hull),
+    and a piece too large to test within :data:`FACES_ON_HULL_BUDGET` is reported as not on
+    its hull, which sends it to the decomposition: slower, never wrong."""
     from scipy.spatial import ConvexHull, QhullError
 
     if len(vertices) < 4 or len(faces) == 0:
@@ -122,10 +133,17 @@ def faces_on_hull(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e
         hull = ConvexHull(vertices)
     except QhullError:  # flat or degenerate
         return False
-    centroids = vertices[faces].mean(1)
-    # facet planes: normal · x + offset <= 0 inside; the max is minus the distance to the surface
-    depth = (centroids @ hull.equations[:, :3].T + hull.equations[:, 3]).max(1)
-    return bool((depth > -tolerance).all())
+    normals, offsets = hull.equations[:, :3], hull.equations[:, 3]
+    if len(faces) * len(offsets) > FACES_ON_HULL_BUDGET:
+        return False
+    rows = max(1, _BLOCK // len(offsets))
+    for start in range(0, len(faces), rows):
+        centroids = vertices[faces[start : start + rows]].mean(1)
+        # facet planes: normal · x + offset <= 0 inside; the max is minus the depth below them
+        depth = (centroids @ normals.T + offsets).max(1)
+        if not (depth > -tolerance).all():
+            return False
+    return True
 
 
 def _hull_piece(mesh: trimesh.Trimesh) -> Piece:

@@ -12,6 +12,11 @@ import argparse
 import importlib
 import os
 import sys
+import traceback
+
+from dexter_lm.cli.errors import CliError, user_message
+
+__all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
 # name → (module with ``add_arguments(parser)`` and ``run(args) -> int``, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -27,10 +32,6 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "probe": ("dexter_lm.cli.probe_cmd", "measure a model quickly on fixed rows (minutes)"),
     "results": ("dexter_lm.cli.results_cmd", "regenerate the results tables (docs/results.md)"),
 }
-
-
-class CliError(Exception):
-    """A user-facing error: printed without a traceback, exit code 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -61,19 +62,32 @@ def main(argv: list[str] | None = None) -> int:
         )
         module.add_arguments(sub)
         args = sub.parse_args(argv[1:])
-        try:
-            return int(module.run(args) or 0)
-        except (CliError, ValueError, FileNotFoundError) as err:
-            print(f"dexter {argv[0]}: error: {err}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt:
-            print(f"dexter {argv[0]}: interrupted", file=sys.stderr)
-            return 130
+        return _run(argv[0], module, args)
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
     return 0
+
+
+def _run(command: str, module, args: argparse.Namespace) -> int:
+    """Run a command: its own failures (bad input, a full disk) are one line naming the file
+    or option and exit code 2; anything else is a bug, printed with its traceback, exit 1
+    (see :mod:`dexter_lm.cli.errors`)."""
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        print(f"dexter {command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:
+        message = user_message(err)
+        if message is None:
+            traceback.print_exc()
+            print(f"dexter {command}: internal error: {type(err).__name__}: {err} (a bug: "
+                  "please report it with the traceback above)", file=sys.stderr)  # fmt: skip
+            return 1
+        print(f"dexter {command}: error: {message}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

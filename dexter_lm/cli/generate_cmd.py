@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dexter_lm.cli import checks
+
 DESCRIPTION = """Generate grasps with a trained DextER model.
 
   dexter generate --model RUN_OR_MODEL_DIR --object mug.obj --instruction "hold the mug by its
@@ -177,12 +179,14 @@ def check_arguments(args: argparse.Namespace) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     is_mesh = check_arguments(args)
+    checks.check_generate_files(args, MESH_SUFFIXES)  # outputs spare inputs; files readable
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.grasp.table import GraspTable, write_grasp_table
 
     model, processor, model_dir = load_model(args.model)
     points = load_object_points(args.object, args.scale, args.cloud_points, args.seed)
+    checks.check_generate_object(args, points, processor, model)  # units, placement, prompt
     collide = collision_mesh(args.object, args.out, args.decompose) if is_mesh else None
     pieces = load_convex_pieces(collide, args.scale) if collide and args.refine else None
     options = GenerationOptions(

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dexter_lm.io.paths import check_output_dir
+
 DESCRIPTION = """Train a DextER grasp model.
 
   dexter train --config configs/cpu.yaml --data DATA_DIR --output-dir RUN [key=value ...]
@@ -47,6 +49,15 @@ def run(args: argparse.Namespace) -> int:
         config = args.output_dir / "run_config.yaml"
     if config is not None and not Path(config).is_file():
         raise ValueError(f"--config: {str(config)!r} not found")
+    if not args.data.is_dir():
+        raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder")
+    if args.stop_after is not None and args.stop_after < 1:
+        raise ValueError(f"--stop-after: must be >= 1, got {args.stop_after}")
+    # a fresh run writes RUN/run_config.yaml (with the overrides applied): never over --config
+    written = [] if args.resume else ["run_config.yaml"]
+    check_output_dir(
+        args.output_dir, "--output-dir", {"--data": args.data, "--config": args.config}, written
+    )
     cfg = load_config(config, args.overrides)
     summary = train(
         cfg,

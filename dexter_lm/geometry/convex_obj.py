@@ -25,23 +25,40 @@ def load_convex_pieces(path: str | Path, scale: float = 1.0) -> list[tuple[np.nd
         raise ValueError(f"scale: must be a positive finite number, got {scale}")
     vertices: list[list[float]] = []
     groups: list[list[list[int]]] = [[]]
-    for line_no, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise ValueError(
+            f"{path}: not a text OBJ file ({err.reason} at byte {err.start})"
+        ) from None
+    for line_no, line in enumerate(text.splitlines(), 1):
         if line.startswith("v "):
+            coords = line.split()[1:4]
             try:
-                vertices.append([float(x) for x in line.split()[1:4]])
+                vertices.append([float(x) for x in coords])
             except ValueError as err:
                 raise ValueError(f"{path}:{line_no}: bad vertex line {line!r}") from err
+            if len(coords) != 3:
+                raise ValueError(f"{path}:{line_no}: a vertex needs 3 coordinates: {line!r}")
         elif line.startswith("o ") or line.startswith("g "):
             if groups[-1]:
                 groups.append([])
         elif line.startswith("f "):
-            idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+            try:
+                idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+            except ValueError:
+                raise ValueError(f"{path}:{line_no}: bad face line {line!r}") from None
             idx = [i - 1 if i > 0 else len(vertices) + i for i in idx]
+            if len(idx) < 3 or min(idx) < 0:
+                raise ValueError(f"{path}:{line_no}: bad face line {line!r} (3 or more vertices)")
             for k in range(1, len(idx) - 1):  # fan-triangulate polygons
                 groups[-1].append([idx[0], idx[k], idx[k + 1]])
     verts = np.asarray(vertices, dtype=np.float64) * scale
     if len(verts) == 0 or not any(groups):
         raise ValueError(f"{path}: no vertices or faces")
+    top = max(max(max(f) for f in g) for g in groups if g)
+    if top >= len(verts):
+        raise ValueError(f"{path}: a face refers to vertex {top + 1}; the file has {len(verts)}")
     if not np.isfinite(verts).all():
         raise ValueError(f"{path}: non-finite vertex coordinates")
     pieces = []

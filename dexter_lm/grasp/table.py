@@ -20,10 +20,17 @@ One row per grasp. Columns (Arrow types):
 | `source` | string | where the grasp came from (`dexgraspnet`, `synth`, `dexter-lm`, …) |
 
 Table-level metadata (`dexter_lm.table_version`) records the schema version.
+
+Integrity: tables are written with parquet page checksums and a digest of their whole content
+(`dexter_lm.digest`); reading verifies both, so a bit-rotted or partly copied file is refused
+with an error naming it instead of yielding altered grasps (tables written before the digest
+are read without that check). Every row must name its grasp and object (`grasp_id`,
+`object_id`, `object_path`, `layout` non-null) and have a positive `object_scale`.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -31,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from dexter_lm.grasp.grasp import POSE_DIM, Grasp
@@ -167,9 +175,87 @@ def write_grasp_table(path: str | Path, table: GraspTable) -> Path:
     if table.extra:
         meta[b"dexter_lm.extra"] = json.dumps(table.extra).encode()
     arrow = pa.table(columns, schema=SCHEMA.with_metadata(meta))
+    meta[DIGEST_KEY] = content_digest(arrow).encode()
+    arrow = arrow.replace_schema_metadata(meta)
     with atomic_path(path) as tmp:
-        pq.write_table(arrow, tmp)
+        pq.write_table(arrow, tmp, write_page_checksum=True)
     return path
+
+
+DIGEST_KEY = b"dexter_lm.digest"
+REQUIRED = ("grasp_id", "object_id", "object_path", "layout")  # non-null in every row
+
+
+def _digest_array(h, arr: pa.Array) -> None:
+    h.update(np.asarray(arr.is_null(), dtype=bool).tobytes())
+    t = arr.type
+    if pa.types.is_list(t) or pa.types.is_large_list(t) or pa.types.is_fixed_size_list(t):
+        h.update(np.asarray(pc.list_value_length(arr).fill_null(0), dtype=np.int64).tobytes())
+        _digest_array(h, pc.list_flatten(arr))
+    elif pa.types.is_struct(t):
+        for i in range(t.num_fields):
+            _digest_array(h, pc.struct_field(arr, [i]))
+    elif pa.types.is_string(t) or pa.types.is_large_string(t):
+        h.update("\x00".join(arr.fill_null("").to_pylist()).encode())
+    else:
+        h.update(np.asarray(arr.fill_null(0)).tobytes())
+
+
+def content_digest(arrow: pa.Table) -> str:
+    """SHA-256 of a table's metadata and values (names, nulls, list lengths, data), not of
+    its encoding: the same rows give the same digest however parquet chunked them."""
+    h = hashlib.sha256()
+    meta = {k: v for k, v in (arrow.schema.metadata or {}).items() if k != DIGEST_KEY}
+    for key in sorted(meta):  # the table-level metadata (the extra JSON) too
+        h.update(key + b"=" + meta[key] + b"\x00")
+    for name in arrow.column_names:
+        h.update(name.encode() + b"\x00")
+        _digest_array(h, arrow.column(name).combine_chunks())
+    return h.hexdigest()
+
+
+def read_table_checked(path: str | Path) -> pa.Table:
+    """The parquet file at ``path`` as Arrow, verified (page checksums; the content digest
+    when the file has one), or a ValueError naming the file and what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        if path.is_dir():
+            raise ValueError(f"{path}: is a folder, not a grasp table (.parquet)")
+        raise FileNotFoundError(f"grasp table not found: {path}")
+    try:
+        arrow = pq.read_table(path, page_checksum_verification=True)
+    except (pa.ArrowException, OSError, ValueError) as err:
+        raise ValueError(f"{path}: not a readable parquet grasp table (truncated or corrupt: "
+                         f"{err})") from err  # fmt: skip
+    want = (arrow.schema.metadata or {}).get(DIGEST_KEY)
+    try:
+        ok = want is None or content_digest(arrow) == want.decode(errors="replace")
+    except (UnicodeDecodeError, pa.ArrowException) as err:  # a column name or value rotted
+        raise ValueError(f"{path}: not a readable parquet grasp table (corrupt: {err})") from err
+    if not ok:
+        raise ValueError(
+            f"{path}: the table's content does not match the digest written with it: the file "
+            "is corrupt (bit rot, or a partial or altered copy); regenerate or re-copy it. A "
+            "table edited on purpose must be written with dexter_lm.grasp.table."
+            "write_grasp_table (or without the dexter_lm.digest metadata it copied)"
+        )
+    return arrow
+
+
+def check_rows(cols: dict[str, list], path: Path) -> None:
+    """Every row names its grasp and object and has a positive finite scale (ValueError
+    naming the file, the column and the first bad row)."""
+    for name in REQUIRED:
+        if name not in cols:
+            continue
+        bad = [i for i, v in enumerate(cols[name]) if v is None]
+        if bad:
+            raise ValueError(f"{path}: column {name!r} is null in {len(bad)} row(s), first row "
+                             f"{bad[0]}; every grasp needs one")  # fmt: skip
+    for i, v in enumerate(cols.get("object_scale", [])):
+        if v is None or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{path}: object_scale of row {i} is {v!r}; it must be a positive "
+                             "number")  # fmt: skip
 
 
 def _pose_array(column: list, name: str, path: Path, optional: bool) -> np.ndarray | None:
@@ -188,18 +274,14 @@ def _pose_array(column: list, name: str, path: Path, optional: bool) -> np.ndarr
 def read_grasp_table(path: str | Path) -> GraspTable:
     """Read a grasp table; relative ``object_path`` values resolve against the file's folder."""
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grasp table not found: {path}")
-    try:
-        arrow = pq.read_table(path)
-    except (pa.ArrowInvalid, OSError) as err:
-        raise ValueError(f"{path}: not a readable parquet grasp table ({err})") from err
+    arrow = read_table_checked(path)
     missing = [f.name for f in SCHEMA if f.name not in arrow.column_names]
     if missing:
         raise ValueError(f"{path}: missing columns {missing}")
     if arrow.num_rows == 0:
-        raise ValueError(f"{path}: the grasp table is empty")
+        raise ValueError(f"{path}: the grasp table is empty (no rows)")
     cols = arrow.to_pydict()
+    check_rows(cols, path)
     layouts = set(cols["layout"])
     if layouts != {"dexter29"}:
         raise ValueError(f"{path}: unsupported layout(s) {sorted(layouts)}; expected dexter29")

@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import resource
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -108,14 +109,13 @@ def train(
 
     records = load_grasps(data_dir, cfg.data.split)
     objects = load_objects(data_dir)
+    fingerprint = ckpt.data_fingerprint(records.object_ids, records.actions, records.instructions)
     start_step = 0
     if resume:
         state = ckpt.read_training_state(last)
         start_step = int(state["step"])
-        processor = DexterProcessor.from_pretrained(last / ckpt.MODEL_DIR)
-        model = DexterForGraspGeneration.from_pretrained(
-            last / ckpt.MODEL_DIR, attn_implementation=cfg.model.attn_implementation
-        )
+        _check_same_data(state, fingerprint, len(records), cfg.data.split, data_dir, run)
+        processor, model = _load_checkpoint_model(last, cfg)
     else:
         proc_dir = run / "processor"
         if main:
@@ -137,11 +137,19 @@ def train(
     model, optimizer = acc.prepare(model, optimizer)
     if resume:
         sd = last / ckpt.STATE_DIR
-        optimizer.load_state_dict(torch.load(sd / "optimizer.pt", weights_only=False))
-        scheduler.load_state_dict(torch.load(sd / "scheduler.pt", weights_only=False))
+        for name, target in (("optimizer.pt", optimizer), ("scheduler.pt", scheduler)):
+            try:
+                target.load_state_dict(ckpt.load_state(sd / name))
+            except (KeyError, TypeError, IndexError) as exc:  # loads, but is not this run's
+                raise ValueError(
+                    f"checkpoint: {str(sd / name)!r} does not fit this run's "
+                    f"model and settings ({type(exc).__name__}: {exc})"
+                ) from None
         rng_file = sd / f"rng_state_{acc.process_index}.pt"
         if rng_file.exists():
-            ckpt.set_rng_state(torch.load(rng_file, weights_only=False))
+            ckpt.set_rng_state(ckpt.load_state(rng_file))
+    data_info = {"path": str(Path(data_dir).resolve()), "split": cfg.data.split,
+                 "rows": len(records), "fingerprint": fingerprint}  # fmt: skip
     stream = TrainingStream(records, objects, processor, cfg.data, cfg.train.seed, train=True)
     log_path = run / LOG_NAME
     if main:
@@ -201,7 +209,8 @@ def train(
             with log_path.open("a", encoding="utf-8") as f:
                 f.write(json.dumps(entry) + "\n")
         if done % t.save_every == 0 or done == t.steps or done == end:
-            saved = save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run, done)
+            saved = save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run, done,
+                                    data_info)  # fmt: skip
     bar.close()
     elapsed = time.perf_counter() - t0
     acc.wait_for_everyone()
@@ -221,13 +230,63 @@ def train(
     }
 
 
-def save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run: Path, step: int) -> Path:
-    """Every rank writes its RNG state; the main process writes the rest and renames."""
+def _check_same_data(
+    state: dict, fingerprint: str, rows: int, split: str, data_dir, run: Path
+) -> None:
+    """Refuse to resume a run on another dataset than the one it was trained on."""
+    was = state.get("data")
+    if was is None:
+        logger.warning("checkpoint predates dataset fingerprints: --data is not checked")
+        return
+    if was.get("fingerprint") != fingerprint:
+        raise ValueError(
+            f"--resume: {str(run)!r} was trained on another dataset (split {was.get('split')!r} "
+            f"of {was.get('path')!r}: {was.get('rows')} rows, fingerprint "
+            f"{was.get('fingerprint')}); --data {str(data_dir)!r} split {split!r} has {rows} "
+            f"rows, fingerprint {fingerprint}. Resume with the run's own dataset, or train a "
+            "new --output-dir"
+        )
+
+
+def _load_checkpoint_model(last: Path, cfg: RunConfig):
+    """The checkpoint's processor and model, or a ValueError naming what is unreadable."""
+    model_dir = last / ckpt.MODEL_DIR
+    weights = model_dir / "model.safetensors"
+    if not weights.is_file():
+        raise ValueError(f"checkpoint: {str(weights)!r} is missing")
+    ckpt.check_weights(weights)
+    try:
+        processor = DexterProcessor.from_pretrained(model_dir)
+        model = DexterForGraspGeneration.from_pretrained(
+            model_dir, attn_implementation=cfg.model.attn_implementation
+        )
+    except (OSError, ValueError, KeyError) as exc:  # a truncated config or tokenizer file
+        raise ValueError(
+            f"checkpoint: cannot load the model in {str(model_dir)!r} ({exc})"
+        ) from None
+    return processor, model
+
+
+def save_checkpoint(
+    acc, model, processor, optimizer, scheduler, cfg, run: Path, step: int, data: dict | None = None
+) -> Path:
+    """Every rank writes its RNG state; the main process writes the rest and renames.
+    ``data``: the training split's fingerprint, checked on ``--resume``."""
+    tmp = ckpt.tmp_dir(run, step)
+    try:
+        return _save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run, step, data)
+    except BaseException:
+        # a failed save (a full disk, Ctrl-C) leaves the previous checkpoint as it was and no
+        # half-written one behind
+        if acc.is_main_process:
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run, step, data) -> Path:
     tmp = ckpt.tmp_dir(run, step)
     if acc.is_main_process:
         if tmp.exists():
-            import shutil
-
             shutil.rmtree(tmp)
         (tmp / ckpt.STATE_DIR).mkdir(parents=True)
         model_dir = tmp / ckpt.MODEL_DIR
@@ -237,8 +296,8 @@ def save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run: Path,
         processor.grasp_tokenizer.stats.save(model_dir / "stats.json")
         cfg.save(model_dir / "run_config.yaml")
         sd = tmp / ckpt.STATE_DIR
-        torch.save(optimizer.state_dict(), sd / "optimizer.pt")
-        torch.save(scheduler.state_dict(), sd / "scheduler.pt")
+        ckpt.save_state(optimizer.state_dict(), sd / "optimizer.pt")
+        ckpt.save_state(scheduler.state_dict(), sd / "scheduler.pt")
         ckpt.write_json(
             sd / "training_state.json",
             {
@@ -246,10 +305,11 @@ def save_checkpoint(acc, model, processor, optimizer, scheduler, cfg, run: Path,
                 "samples_seen": step * cfg.train.batch_size,
                 "seed": cfg.train.seed,
                 "num_processes": acc.num_processes,
+                "data": data,
             },
         )
     acc.wait_for_everyone()
-    torch.save(ckpt.rng_state(), tmp / ckpt.STATE_DIR / f"rng_state_{acc.process_index}.pt")
+    ckpt.save_state(ckpt.rng_state(), tmp / ckpt.STATE_DIR / f"rng_state_{acc.process_index}.pt")
     acc.wait_for_everyone()
     final = ckpt.step_dir(run, step)
     if acc.is_main_process:

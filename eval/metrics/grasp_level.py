@@ -106,7 +106,9 @@ def q1(ctx: GraspContext) -> dict:
     res = ctx.proximity
     near = res.distance[0] <= Q1_CONTACT_DISTANCE
     points, normals = res.object_point[0][near], res.normal[0][near]
-    value = q1_metric(points, normals)
+    # torques about the object's centre of mass, the point the simulator loads: about the
+    # mesh's origin, the score would change with where the file put it
+    value = q1_metric(points - ctx.scene.object_com0, normals)
     valid = value if res.max_penetration[0] <= VALID_Q1_MAX_PENETRATION else 0.0
     return {"q1": value, "valid_q1": valid, "q1_bench": q1_bench_metric(points, normals)}
 
