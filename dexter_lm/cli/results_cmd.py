@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import shlex
+import sys
 from pathlib import Path
+
+from dexter_lm.cli.headline import check_headline_markers
 
 DESCRIPTION = """Regenerate the results on a dataset built by the data engine: the model against
 its w/o-ER ablation, a nearest-neighbour retrieval baseline and the dataset's own grasps on the
@@ -55,20 +59,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import shlex
-    import sys
-
     for name in ("per_split", "gravity_per_split", "steer_rows", "robust_rows", "workers",
                  "candidates"):  # fmt: skip
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
-    if not args.data.is_dir():
-        raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder")
+    if not args.temperature > 0:
+        raise ValueError(f"--temperature: must be > 0, got {args.temperature}")
+    if not (args.data / "grasps").is_dir():
+        raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder (no grasps/ in it)")
+    for option, path in (("--model", args.model), ("--woer", args.woer)):
+        if path is not None and not path.exists():
+            raise ValueError(f"{option}: {str(path)!r} does not exist")
+    if args.dexgraspnet is not None and not (args.dexgraspnet / "dataset").is_dir():
+        raise ValueError(f"--dexgraspnet: {str(args.dexgraspnet)!r} has no dataset/ folder")
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out: {str(args.out)!r} is a file; the results need a folder")
     if args.readme is not None:
-        from dexter_lm.cli.experiments import HEADLINE_BEGIN
-
-        if not args.readme.is_file() or HEADLINE_BEGIN not in args.readme.read_text():
-            raise ValueError(f"--readme: {str(args.readme)!r} has no headline markers")
+        check_headline_markers(args.readme)
+    # the driver's heavy imports (torch, the model, MuJoCo, datasets) only after the checks
     from dexter_lm.cli.experiments import run_results
 
     results = run_results(

@@ -1,0 +1,21 @@
+"""The README's headline block: the two marker comments ``dexter results --readme`` writes
+between. Kept apart from the results driver so that ``dexter results`` checks a README before
+it imports the driver's heavy dependencies."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+HEADLINE_BEGIN = "<!-- dexter results: headline (written by `dexter results --readme`) -->"
+HEADLINE_END = "<!-- end of headline -->"
+
+
+def check_headline_markers(path: Path) -> str:
+    """The text of ``path``; a ``ValueError`` naming it when it lacks the two markers."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"--readme: {str(path)!r} not found")
+    text = path.read_text(encoding="utf-8")
+    if HEADLINE_BEGIN not in text or HEADLINE_END not in text:
+        raise ValueError(f"--readme: {str(path)!r} has no headline markers ({HEADLINE_BEGIN!r})")
+    return text
