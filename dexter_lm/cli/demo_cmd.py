@@ -17,9 +17,9 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   1. make unseen procedural objects (new seeds of the training families),
   2. generate grasps for several instructions with the shipped default model,
   3. steer some with contact prompts (a link, or a link and a point on the object),
-  4. refine each grasp: fit it to the contacts it wrote (and the steering ones) on the
-     object's cloud, settle it on the object in MuJoCo, and polish an unsteered grasp whose
-     contacts have little force closure (--no-refine skips all this),
+  4. refine each grasp: fit it to its contacts on the object's cloud, settle it on the object,
+     polish it where its contacts have little force closure (docs/refinement.md; --no-refine
+     skips this),
   5. judge every grasp in MuJoCo, the model's own and the refined ones side by side (force
      protocol: six 1 N pushes, hold < 5 cm / 15 deg); with --candidates C, also the best of
      C refined samples per grasp, kept by the Q1 of its settled contacts (no simulation),
@@ -27,8 +27,9 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
      --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
      own), plots, renders of the best and worst of them.
 
-No network, no data set needed. About 3-4 minutes on 2 cores (3 min 50 s in the last run);
---candidates 4 about 10-11 minutes (10 min 39 s).
+No network, no data set needed: minutes on a 2-core CPU, with a progress bar and an estimate
+over the prompts, then over the judging. --candidates C multiplies the refinement time by
+about C. The run is seeded: a rerun on the same machine writes the same report.
 
 Example:
   dexter demo --out demo_report
@@ -76,6 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _make_objects(out: Path, n: int) -> list:
+    # the object pipeline (trimesh, CoACD) is imported by the run, not by `dexter demo --help`
     from data_prep.objects.convex import FAST_COACD
     from data_prep.objects.pipeline import make_record
     from data_prep.objects.procedural import generate_object
@@ -116,6 +118,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--samples, --objects and --workers: must be >= 1")
     if args.model is not None and not args.model.exists():
         raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    if not args.temperature > 0:
+        raise ValueError(f"--temperature: must be > 0, got {args.temperature}")
+    if args.render < 0:
+        raise ValueError(f"--render: must be >= 0, got {args.render}")
+    if args.out.exists() and not args.out.is_dir():
+        raise ValueError(f"--out: {str(args.out)!r} is a file; the report needs a folder")
+    # heavy imports (torch, the model, MuJoCo) only after the arguments are checked, so that a
+    # mistake is reported at once, and `dexter demo --help` stays fast
     import torch
 
     from data_prep.objects.store import read_meta
@@ -324,8 +334,9 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds, 
               + (f" (of which refinement {refine_seconds:.0f} s)" if len(summary) > 1 else ""),
               "", "`model` is what the network wrote; `model + refine` fits each grasp to the "
               "contacts it wrote on the object cloud, then settles it on the object in MuJoCo "
-              "(see the README); `+ rank` keeps the best of several refined samples by the Q1 "
-              "of its settled contacts (no simulation). The tables below are for "
+              "(docs/refinement.md in the dexter-lm repository); `+ rank` keeps the best of "
+              "several refined samples by the Q1 of its settled contacts (no simulation). The "
+              "tables below are for "
               f"**{main}**.", "", "## Per object", "",
               "| object | grasps | success |", "|---|---|---|"]  # fmt: skip
     by_obj: dict[str, list[bool]] = {}

@@ -25,16 +25,12 @@ position outside the model's contact range is an error. The output is a grasp ta
 that `dexter eval` reads.
 
 Refinement (on by default; --no-refine keeps the model's own grasps): each sampled grasp is
-fitted to the contacts it wrote (and the steering contacts, weighed higher) on the object cloud,
-then, for a mesh, settled on its exact geometry in MuJoCo (palm backed out of penetration,
-fingers closed until they touch), and an unsteered grasp whose settled contacts have little
-force closure (Q1 < 0.004) polished: its palm moved about in a small hill climb, the fingers
-closed afresh at each pose. About 0.5-0.8 s per grasp on one CPU core. A point-cloud --object
-gets the cloud fit only. --candidates C samples C refined grasps for each one written and keeps
-the best by the force-closure (Q1) of its settled contacts (no simulation; a mesh and
-refinement needed), polishing the kept one after: on seen_val, 4 candidates took the
-force-protocol success of refined grasps from about 38 % to 69 %, for 4x the sampling and
-refinement time.
+fitted to the contacts it wrote (and the steering contacts) on the object cloud and, for a
+mesh, settled on its exact geometry and, unsteered, polished. A point-cloud --object gets the
+cloud fit only. --candidates C samples C refined grasps for each one written and keeps the best
+by the force closure (Q1) of its settled contacts (no simulation; a mesh and refinement
+needed), for C times the sampling and refinement time. What each step does and why:
+docs/refinement.md.
 
 Collision geometry: MuJoCo collides every mesh as its convex hull, so a plain mesh (no convex
 pieces in it) is first split into convex pieces (its convex parts as their hulls, the rest by

@@ -1,23 +1,11 @@
-"""The cloud fit: a short gradient descent that makes a pose realise the contacts it names.
+"""The cloud fit: a short gradient descent (Adam over palm position, palm rotation and the 22
+joints, joints clamped to their limits) that makes a pose realise the contacts it names, on the
+object's point cloud alone.
 
-Over palm position, palm rotation and the 22 joints (joints clamped to their limits), from the
-rigid start (:mod:`~dexter_lm.refinement.rigid_start`), Adam minimises
-
-- contact: each named link's surface to its point (snapped onto the cloud); a user's steering
-  contacts weigh ``w_contact``, the model's own ``w_model_contact``;
-- touch: each named link's closest surface point onto the object surface;
-- penetration: hand surface samples inside the object (signed distance to the nearest cloud
-  point along its normal), also probed part-way from each sample to its link's centroid, since
-  surface samples alone do not see a thin part (a handle) passing right through the palm;
-  ramped in over the first ``penetration_ramp`` of the steps, ``penetration_tolerance`` left
-  alone (the cloud's signed distance is coarse);
-- self-penetration: points of different fingers closer than ``self_margin``;
-- prior: a pull back towards the model's joints, so the grasp type survives.
-
-It needs only the cloud (normals are estimated when not given), so it runs on any input. For a
-model without contacts (w/o ER), the links within ``touch_radius`` of the surface in the
-predicted pose stand in for them. Nearest-point searches run in a KD-tree outside the autograd
-graph: the gradient of a min reaches only its argmin, so the energy is the same.
+Its energy terms (contact, touch, penetration, self-penetration, prior) and why each is there:
+docs/refinement.md ("Cloud fit"); their weights are :class:`RefineConfig`'s ``w_*`` fields.
+Nearest-point searches run in a KD-tree outside the autograd graph: the gradient of a min
+reaches only its argmin, so the energy is the same.
 """
 
 from __future__ import annotations

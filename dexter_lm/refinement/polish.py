@@ -1,19 +1,10 @@
-"""Polish: a settled, unsteered grasp whose contacts have little force closure is moved to a
-better palm pose nearby (geometry only, no simulation).
+"""Polish: a settled, unsteered grasp whose contacts have little force closure (Q1 below
+``polish_below``) is moved to a better palm pose nearby by a small hill climb, its fingers
+closed afresh at each pose (geometry only, no simulation). It never returns a grasp scoring
+lower than it came in, and it must not touch steered grasps (moving the palm would carry their
+links off their points).
 
-Why: most refined grasps that drop touch the object with links that cannot resist every push
-(too few of them, or not opposed), and that shows as a low Q1 of the settled contacts. A grasp
-scoring below ``polish_below`` (:func:`~dexter_lm.grasp.quality.grasp_scores`) gets a hill
-climb over its palm pose: from the pose with the fingers opened to the nearest template's
-pre-shape, twelve moves (``polish_step`` along and ``polish_turn`` about each palm axis,
-turning through the palm face); each move whose open hand is clear of the object has its
-fingers closed afresh (the data engine's closing) and is scored, and the best move that beats
-the grasp so far becomes the next centre, for up to ``polish_rounds`` rounds. A grasp never
-leaves scoring lower than it came in; one that scores enough is not touched.
-
-Steered grasps must not be polished: moving the palm would carry their links off their points.
-Polishing raises the very score that ranking reads, so with several candidates the ranking
-comes first and only the kept grasp is polished (:func:`~dexter_lm.refinement.rank.keep_best`).
+What it does and why: docs/refinement.md ("Polish").
 """
 
 from __future__ import annotations

@@ -1,11 +1,7 @@
 """Ranking: of several refined samples per wanted grasp, keep the one whose settled contacts
-score best (:func:`~dexter_lm.grasp.quality.grasp_scores`: Q1 of the links within 1 cm).
-
-A small model's grasps hold or drop largely by where the fingers end up after settling, and
-that can be read off the geometry: Q1 of the settled contacts separates the grasps that hold in
-the force protocol from those that drop. Sampling a few candidates and keeping the best uses no
-simulation and no reference grasp, so it is open to any user with a mesh. DexGraspBench's Q1
-convention (friction halved) scores many wraps that hold 0, so it ranks worse.
+score best (:func:`~dexter_lm.grasp.quality.grasp_scores`: Q1 of the links within 1 cm), with
+no simulation and no reference grasp. Why this score, and why rank before polishing:
+docs/refinement.md ("Ranking").
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ is a pose that only roughly agrees with it. Refinement keeps the contacts and fi
    closure.
 
 Refinement is post-processing: it uses no simulation and no reference grasp, and drops no
-grasp. Every tuning value is in :class:`~dexter_lm.refinement.config.RefineConfig`.
+grasp. Every tuning value is in :class:`~dexter_lm.refinement.config.RefineConfig`; the steps
+and the reasons for them are described in docs/refinement.md.
 """
 
 from __future__ import annotations

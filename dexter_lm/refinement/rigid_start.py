@@ -1,20 +1,11 @@
-"""Where the cloud fit starts: a rigid motion of the model's pose onto its pointed contacts.
+"""Where the cloud fit starts: a rigid motion of the model's pose onto its pointed contacts
+(Kabsch with three or more points, a shift with one or two, the model's own pose with none),
+each link's centroid pushed out along the surface normal by the link's thickness.
 
-Each pointed link's centroid is carried onto its point, pushed out along the surface normal by
-the link's thickness (the link's surface, not its middle, should meet the point): Kabsch with
-three or more points, a shift with one or two, the model's own pose with none.
-
-For a row whose points are a user's (steering), one or two points first turn the hand, because
-a shift alone keeps the model's orientation, which is often wrong by tens of degrees:
-
-- a pointed palm is turned flush with the surface there (a tilted palm put its edge
-  centimetres into the object);
-- two pointed links are turned so that the line between them runs along the line between
-  their points (about the palm normal only when the palm was made flush);
-- one pointed finger link is turned about itself so that its side facing the grasp's middle
-  faces the surface there.
-
-The model's own points are too rough to turn the hand by; they only shift it.
+With one or two steering points the hand is first turned (palm flush, a pair of links along
+their points, one finger link facing its point), because a shift alone keeps the model's
+orientation; the model's own points are too rough to turn the hand by. docs/refinement.md
+("Rigid start") says why each turn is there.
 """
 
 from __future__ import annotations

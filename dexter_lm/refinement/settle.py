@@ -1,22 +1,11 @@
 """Settle: a fitted grasp on the object's exact geometry (MuJoCo distances to its convex
-pieces), penetration resolved and every finger closed until it touches.
+pieces), penetration deeper than ``settle_penetration`` resolved and every finger closed until
+it touches (towards the closed pose of the nearest grasp-type template).
 
-Penetration deeper than ``settle_penetration`` is resolved first:
-
-- without steering, the palm is backed out along the penetrating links' object normals. Where
-  that leaves the hand deeper than ``settle_open_depth`` (the protocol's 1 cm cap: a finger on
-  the far side of a thin handle goes deeper as the palm comes out), the penetrating fingers are
-  opened towards their pre-shape first and the palm backed out after, for up to
-  ``open_rounds`` rounds, the shallowest pose kept. Shallower grasps are left alone: a grasp a
-  few millimetres deep often holds by its squeeze, and opening its fingers loses it;
-- with steering, backing the palm out would carry the steered links off their points, so the
-  penetrating fingers that carry no steered link are opened just enough to come out, and the
-  rest is resolved by a rigid motion about the steered contacts: a linearised least-squares
-  step that pushes the penetrating links out and holds the steered links on their points (with
-  backtracking), then a compass search on the exact cost.
-
-Then every finger closes (the data engine's kinematic closing) towards the closed pose of the
-grasp-type template nearest the grasp's joints.
+Unsteered grasps have their palm backed out (fingers opened first where backing out alone would
+leave the hand past the protocol's cap); steered grasps are moved rigidly about their steered
+contacts instead, so those stay on their points. What each branch does and why:
+docs/refinement.md ("Settle").
 """
 
 from __future__ import annotations
