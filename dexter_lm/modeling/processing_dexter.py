@@ -228,16 +228,40 @@ class DexterProcessor:
         contacts: Sequence[Contact] | None,
         *,
         clip: bool = True,
+        anchored: bool = False,
     ) -> list[int]:
         """Assistant answer ids for a *centred* action (in the data layout) and contacts
-        (None: actions only); an anchored processor writes the action relative to them."""
-        if self.anchored is not None:
+        (None: actions only); an anchored processor writes the action relative to them
+        (``anchored=True``: ``action`` is already the anchored vector)."""
+        if self.anchored is not None and not anchored:
             action = self.anchored.encode(np.asarray(action)[None], [contacts or []])[0]
         tokens = self.grasp_tokenizer.encode(action, contacts, clip=clip)
         text = build_answer(tokens, self.spec)
         return self.tokenizer.encode(text, add_special_tokens=False)
 
-    def build_example(
+    def build_example(self, *args, **kwargs) -> dict[str, Any]:
+        """One training example; see :meth:`prepare_example` for the arguments."""
+        return self.finish_examples([self.prepare_example(*args, **kwargs)])[0]
+
+    def finish_examples(self, prepared: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+        """:meth:`prepare_example` outputs → training examples (input ids, labels, points,
+        centre); an anchored processor anchors the whole batch's actions at once."""
+        actions = [e["action"] for e in prepared]
+        contacts = [e["contacts"] for e in prepared]
+        if self.anchored is not None and prepared:
+            actions = list(self.anchored.encode(np.stack(actions), [c or [] for c in contacts]))
+        out = []
+        for e, a, cs in zip(prepared, actions, contacts):
+            answer = self.answer_ids(a, cs, clip=True, anchored=self.anchored is not None)
+            out.append({
+                "input_ids": e["prompt"] + answer,
+                "labels": [IGNORE_INDEX] * len(e["prompt"]) + answer,
+                "points": e["points"],
+                "centre": e["centre"],
+            })  # fmt: skip
+        return out
+
+    def prepare_example(
         self,
         points: Any,
         instruction: str,
@@ -280,11 +304,10 @@ class DexterProcessor:
             pts = turned.reshape(len(pts), -1).astype(np.float32)
             a = rotate_pose(a, rot)
             cs = None if cs is None else rotate_contacts(cs, rot)
-        prompt = self.prompt_ids(instruction)
-        answer = self.answer_ids(a, cs, clip=True)
         return {
-            "input_ids": prompt + answer,
-            "labels": [IGNORE_INDEX] * len(prompt) + answer,
+            "prompt": self.prompt_ids(instruction),
+            "action": a,
+            "contacts": cs,
             "points": pts,
             "centre": c,
         }

@@ -142,6 +142,9 @@ class TrainingStream:
         return int(self._perms[epoch][k])
 
     def example(self, position: int) -> dict[str, Any]:
+        return self.processor.finish_examples([self._prepared(position)])[0]
+
+    def _prepared(self, position: int) -> dict[str, Any]:
         i = self.row(position)
         rng = np.random.default_rng([self.seed, 1, int(position)])
         r = self.records
@@ -151,7 +154,7 @@ class TrainingStream:
         contacts = r.contacts[i] if self.data.with_contacts else None
         kind = self.data.rotation_augment if self.train else "none"
         rotation = random_rotation(rng, kind)
-        return self.processor.build_example(
+        return self.processor.prepare_example(
             self.objects.points[oid],
             instruction,
             r.actions[i],
@@ -178,4 +181,5 @@ class TrainingStream:
         return list(range(start, start + b))
 
     def batch(self, positions: list[int]) -> dict[str, torch.Tensor]:
-        return self.processor.collate([self.example(p) for p in positions])
+        prepared = [self._prepared(p) for p in positions]
+        return self.processor.collate(self.processor.finish_examples(prepared))
