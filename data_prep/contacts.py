@@ -43,6 +43,7 @@ from dexter_lm.grasp.grasp import POSE_DIM, Grasp, check_array
 from dexter_lm.grasp.table import GraspTable, read_grasp_table
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.parallel import raise_lost, run_tasks
 
 DEFAULT_THRESHOLD = CONTACT_THRESHOLD  # m, signed distance link geom ↔ object convex piece
 CHUNK = 2048  # grasps per worker task: large enough to amortise a scene compile (~30 ms)
@@ -218,10 +219,13 @@ def annotate_table(
     bar = _progress(n, progress)
     if workers == 1 or len(tasks) == 1:
         done = map(_task, tasks)
-        pool = None
     else:
-        pool = _context().Pool(min(workers, len(tasks)))
-        done = pool.imap_unordered(_task, tasks)
+        # a worker that dies has its chunk run again; twice is an error naming the chunk
+        done = (
+            raise_lost(r, f"contacts of {len(tasks[i][3])} grasps of {tasks[i][0]}")
+            for i, r in run_tasks(_task, tasks, workers=min(workers, len(tasks)),
+                                  start_method=_context().get_start_method())
+        )  # fmt: skip
     try:
         for rows, res in done:
             for r, c in zip(rows, res):
@@ -229,9 +233,8 @@ def annotate_table(
             if bar is not None:
                 bar.update(len(rows))
     finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
+        if hasattr(done, "close"):
+            done.close()  # ends the workers when the loop stops early
         if bar is not None:
             bar.close()
     out = table.select(slice(None))

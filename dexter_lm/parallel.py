@@ -49,6 +49,21 @@ class TaskError(RuntimeError):
     """The task function raised in a worker; the message holds the worker's traceback."""
 
 
+class WorkerLost(RuntimeError):
+    """A task whose worker died (or hung) on every attempt, for callers that cannot go on
+    without its result; the CLI reports it as a message, not as a bug."""
+
+
+def raise_lost(result: Any, what: str) -> Any:
+    """``result`` unless it is a :class:`TaskFailed`, which becomes :class:`WorkerLost`."""
+    if isinstance(result, TaskFailed):
+        raise WorkerLost(
+            f"{what}: {result.message} ({result.attempts} attempts); rerun the command (a "
+            "worker killed by the system may have run out of memory)"
+        )
+    return result
+
+
 def describe_exit(code: int | None) -> str:
     """``exit code 3`` / ``killed by SIGKILL`` for a process exit code."""
     if code is None:

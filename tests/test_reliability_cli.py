@@ -465,6 +465,39 @@ def test_generate_refuses_a_millimetre_mesh_end_to_end(tmp_path, capsys):
     assert not list(tmp_path.glob("o*"))  # neither the table nor its convex pieces
 
 
+def test_generate_handles_a_mesh_far_from_its_origin(tmp_path, capsys):
+    """The model works in the cloud's centred frame and the evaluation at the object's centre
+    of mass, so a mesh 10 m from its origin gets the same grasps, moved with it."""
+    shift = np.array([10.0, -3.0, 4.0])
+    mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=32)
+    mesh.export(tmp_path / "near.obj")
+    mesh.apply_translation(shift)
+    mesh.export(tmp_path / "far.obj")
+    tables = {}
+    for name in ("near", "far"):
+        out = tmp_path / f"{name}.parquet"
+        argv = _gen(tmp_path / f"{name}.obj", out)
+        argv[argv.index("--num-samples") + 1] = "3"
+        code, err = _run(argv, capsys)
+        assert code == 0, err
+        tables[name] = read_grasp_table(out)
+    near, far = tables["near"].grasps.qpos, tables["far"].grasps.qpos.copy()
+    far[:, :3] -= shift
+    np.testing.assert_allclose(far, near, atol=1e-5)
+
+
+def test_outputs_get_ordinary_permissions(cylinder, tmp_path):
+    """Atomic writes go through a private temporary; the file they leave is not private."""
+    from dexter_lm.io import atomic
+
+    _, table = cylinder
+    write_grasp_table(tmp_path / "t.parquet", read_grasp_table(table))
+    assert (tmp_path / "t.parquet").stat().st_mode & 0o777 == 0o666 & ~atomic._UMASK
+    (tmp_path / "t.parquet").chmod(0o640)  # a replaced file keeps its mode
+    write_grasp_table(tmp_path / "t.parquet", read_grasp_table(table))
+    assert (tmp_path / "t.parquet").stat().st_mode & 0o777 == 0o640
+
+
 def test_prep_objects_that_keeps_nothing_fails(tmp_path, capsys):
     meshes = tmp_path / "meshes"
     meshes.mkdir()

@@ -121,6 +121,19 @@ def test_placement_does_not_change_verdicts_through_files(tmp_path):
     assert records[1.0] == records[0.0] and records[10.0] == records[0.0]
 
 
+def test_q1_in_the_report_does_not_depend_on_the_mesh_origin():
+    """Q1 takes torques about the object's centre of mass: about the mesh origin, the same
+    grasp's score fell as the mesh moved away from it."""
+    values = []
+    for offset in OFFSETS:
+        pieces, wrap = _moved(cylinder_pieces(), WRAP_QPOS, offset)
+        scene = GraspScene(pieces, SimOptions(visual_meshes=False))
+        rec = judge_grasp(scene, EvalItem("wrap", "cyl", "", 1.0, wrap), metrics=("q1",))
+        values.append(rec["metrics"]["q1"])
+    assert values[0] > 0.001  # a force-closure grasp
+    np.testing.assert_allclose(values, values[0], rtol=1e-3)
+
+
 def test_joints_far_past_their_limits_are_refused_and_near_ones_reported():
     scene = GraspScene(cylinder_pieces(), SimOptions(visual_meshes=False))
     cfg = ProtocolConfig("force")

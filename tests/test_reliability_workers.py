@@ -87,6 +87,19 @@ def test_pool_raises_what_the_task_raised_and_leaves_no_worker():
         list(run_tasks(_task, [], workers=0))
 
 
+def test_a_task_lost_for_good_is_a_message_not_a_bug():
+    from dexter_lm.cli.errors import user_message
+    from dexter_lm.parallel import WorkerLost, raise_lost
+
+    failed = TaskFailed("worker_lost", "worker process 7 died (killed by SIGKILL)", 2)
+    assert raise_lost("result", "chunk 1") == "result"
+    with pytest.raises(WorkerLost) as err:
+        raise_lost(failed, "contacts of 4 grasps of mug.obj")
+    message = user_message(err.value)
+    assert message.startswith("contacts of 4 grasps of mug.obj: worker process 7 died")
+    assert "(2 attempts); rerun the command" in message
+
+
 # -- real runs -----------------------------------------------------------------------------------
 
 

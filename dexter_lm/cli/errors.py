@@ -14,6 +14,8 @@ import errno
 import pickle
 import zipfile
 
+from dexter_lm.parallel import WorkerLost
+
 # format errors of libraries that read user files, by class name (importing each library just
 # to name its exception class would slow every command down)
 _FORMAT_ERRORS = {"SafetensorError", "YAMLError", "ScannerError", "ParserError", "DecodeError",
@@ -39,6 +41,8 @@ def user_message(err: BaseException) -> str | None:
         return str(err)
     if isinstance(err, OSError):
         return _os_message(err)
+    if isinstance(err, WorkerLost):
+        return str(err)
     if isinstance(err, MemoryError):
         return (
             "out of memory: the input is too large for this machine (a huge mesh or table, "
