@@ -115,7 +115,7 @@ def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, f
 
 def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
-    seed: int = 0,
+    seed: int = 0, action_temperature: float | None = None,
 ) -> dict:  # fmt: skip
     """One sample per row: errors to the nearest reference grasp of its object; force success
     raw (and refined)."""
@@ -128,7 +128,9 @@ def sampled(
         if oid not in cache:
             c = objects[oid]
             cache[oid] = GraspObject(c.points, c.normals, load_convex_pieces(c.mesh_path, c.scale))
-        opts = GenerationOptions(num_samples=1, refine=refine, seed=seed + i)
+        opts = GenerationOptions(
+            num_samples=1, refine=refine, seed=seed + i, action_temperature=action_temperature
+        )
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts, refiner)
         raw_q.append(res.raw.grasps.qpos[0])
         ref_q.append(res.grasps.grasps.qpos[0])
@@ -175,6 +177,7 @@ def run_probe(
     workers: int = 2,
     refine: bool = False,
     seed: int = 0,
+    action_temperature: float | None = None,
 ) -> dict:
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
@@ -190,7 +193,7 @@ def run_probe(
         references = {k: np.asarray(v, np.float64) for k, v in references.items()}
         tf = teacher_forced(model, processor, probe_rows(ds, tf_rows, seed), objects)
         smp = sampled(model, processor, probe_rows(ds, rows, seed), objects, references,
-                      out / split, workers, refine, seed)  # fmt: skip
+                      out / split, workers, refine, seed, action_temperature)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
         print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
     result["seconds"] = time.perf_counter() - t0

@@ -32,6 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
+    parser.add_argument(
+        "--action-temperature", type=float, default=None,
+        help="temperature of the action bins alone (default: that of the rest, 1; 0: greedy)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_probe(
         args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
         workers=args.workers, refine=args.refine, seed=args.seed,
+        action_temperature=args.action_temperature,
     )  # fmt: skip
     atomic_write_json(args.out / "probe.json", result)
     print(json.dumps(result, indent=1))

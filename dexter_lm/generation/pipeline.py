@@ -59,6 +59,8 @@ class GenerationOptions:
     candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
     refine: bool = True
     temperature: float = 1.0
+    # the action bins' own temperature (None: temperature; 0: the most likely bin)
+    action_temperature: float | None = None
     top_p: float = 1.0
     seed: int = 0  # sampling and refinement
     batch_size: int = 32
@@ -134,6 +136,7 @@ def generate_grasps(
         seed=o.seed,
         num_threads=o.num_threads,
         normals=obj.normals,
+        action_temperature=o.action_temperature,
     )
     seconds = {"sample": time.perf_counter() - t0}
     if not o.refine or len(raw.grasps) == 0:

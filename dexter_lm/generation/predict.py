@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from transformers import TopPLogitsWarper
 
-from dexter_lm.generation.grammar import AFTER_ACTIONS, GraspGrammar
+from dexter_lm.generation.grammar import ACTIONS, AFTER_ACTIONS, GraspGrammar
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
@@ -123,6 +123,7 @@ def predict_grasps(
     max_contacts: int | None = None,
     num_threads: int | None = None,
     normals: Any = None,
+    action_temperature: float | None = None,
 ) -> GraspPrediction:
     """Sample ``num_samples`` grasps for one object cloud ``points`` (P, 3) in the object frame.
 
@@ -132,6 +133,9 @@ def predict_grasps(
     ``num_threads``: torch threads while sampling; None picks one thread for a small model on
     CPU (more only spin-wait), 0 leaves torch's setting. ``normals`` (P, 3): the cloud's unit
     normals, for a model that reads them (estimated from the cloud when not given).
+    ``action_temperature``: the temperature of the action bins alone (None: ``temperature``;
+    0: the most likely bin), so that contacts can be sampled for variety while the pose that
+    realises them is decoded precisely.
     """
     threads = auto_threads(model) if num_threads is None else num_threads
     with torch_threads(threads), torch.inference_mode():
@@ -150,6 +154,7 @@ def predict_grasps(
             max_new_tokens=max_new_tokens,
             max_contacts=max_contacts,
             normals=normals,
+            action_temperature=action_temperature,
         )
 
 
@@ -169,11 +174,17 @@ def _sample(
     max_new_tokens: int | None,
     max_contacts: int | None,
     normals: Any = None,
+    action_temperature: float | None = None,
 ) -> GraspPrediction:
     if num_samples < 1:
         raise ValueError(f"num_samples: must be >= 1, got {num_samples}")
     if temperature < 0:
         raise ValueError(f"temperature: must be >= 0, got {temperature}")
+    if action_temperature is not None and action_temperature < 0:
+        raise ValueError(f"action_temperature: must be >= 0, got {action_temperature}")
+    if action_temperature is not None and not constrained:
+        raise ValueError("action_temperature: needs constrained decoding (the grammar knows "
+                         "which tokens are action bins)")  # fmt: skip
     if not 0 < top_p <= 1:
         raise ValueError(f"top_p: must be in (0, 1], got {top_p}")
     with_contacts = processor.with_contacts
@@ -226,6 +237,9 @@ def _sample(
                 scores = scores.masked_fill(~grammar.allowed(), float("-inf"))
             if t < len(schedule) and schedule[t] != FREE:
                 tok = torch.full((b,), schedule[t], dtype=torch.long)
+            elif action_temperature is not None:
+                temp = torch.where(grammar.state == ACTIONS, action_temperature, temperature)
+                tok = _sample_rows(scores, temp.float(), top_p_warp, gen)
             elif temperature == 0:
                 tok = scores.argmax(-1)
             else:
@@ -249,6 +263,20 @@ def _sample(
         sampled = torch.stack(steps, 1).tolist() if steps else [[] for _ in range(b)]
         all_ids += [list(head) + row + tail for row in sampled]
     return _decode(processor, all_ids, centre)
+
+
+def _sample_rows(scores: torch.Tensor, temp: torch.Tensor, top_p_warp, gen) -> torch.Tensor:
+    """One token per row at that row's temperature (0: the most likely token)."""
+    greedy = scores.argmax(-1)
+    hot = temp > 0
+    if not bool(hot.any()):
+        return greedy
+    s = scores[hot] / temp[hot, None]
+    if top_p_warp is not None:
+        s = top_p_warp(None, s)
+    out = greedy.clone()
+    out[hot] = torch.multinomial(s.softmax(-1), 1, generator=gen)[:, 0]
+    return out
 
 
 def _decode(processor: DexterProcessor, answers: list[list[int]], centre) -> GraspPrediction:
