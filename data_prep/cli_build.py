@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD
 from dexter_lm.io.paths import check_not_nested, check_output_dir
 
 DESCRIPTION = """Build a training dataset (HF datasets on disk) from grasp tables.
@@ -41,14 +42,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--layout", default="dexter29", help="grasp layout of the rows")
     parser.add_argument("--num-points", type=int, default=10_000, help="points per cloud")
     parser.add_argument("--instructions", type=int, default=4, help="instructions per grasp")
-    parser.add_argument("--threshold", type=float, default=0.005, help="contact distance (m)")
+    parser.add_argument(
+        "--threshold", type=float, default=CONTACT_THRESHOLD, help="contact distance (m)"
+    )
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--no-progress", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
-    from data_prep.dataset.build import BuildConfig, build_dataset
-
     objects = None if str(args.objects).lower() in ("", "none") else Path(args.objects)
     check_output_dir(args.out, "--out", {"--tables": args.tables, "--objects": objects})
     # an existing dataset at --out is replaced as a whole: an input inside it would be deleted
@@ -62,6 +63,14 @@ def run(args: argparse.Namespace) -> int:
         check_not_nested(args.out, "--out", objects, "--objects")
     if args.workers < 1:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    for table in args.tables:
+        if not Path(table).is_file():
+            raise FileNotFoundError(f"--tables: grasp table not found: {table}")
+    if objects is not None and not objects.is_dir():
+        raise FileNotFoundError(f"--objects: object store not found: {objects}")
+    # the build (datasets, MuJoCo for the contacts) only once the arguments are checked
+    from data_prep.dataset.build import BuildConfig, build_dataset
+
     types = tuple(t.strip() for t in args.unseen_grasp_types.split(",") if t.strip())
     held = tuple(o.strip() for o in args.hold_out.split(",") if o.strip())
     cfg = BuildConfig(

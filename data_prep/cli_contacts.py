@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 from pathlib import Path
 
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD
 from dexter_lm.io.atomic import atomic_path
 from dexter_lm.io.paths import check_output_file
 
@@ -24,12 +26,10 @@ Example:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from data_prep.contacts import DEFAULT_THRESHOLD
-
     parser.add_argument("--table", required=True, type=Path, help="grasp table to annotate")
     parser.add_argument("--out", required=True, type=Path, help="grasp table to write")
     parser.add_argument(
-        "--threshold", type=float, default=DEFAULT_THRESHOLD, help="contact distance (m)"
+        "--threshold", type=float, default=CONTACT_THRESHOLD, help="contact distance (m)"
     )
     parser.add_argument("--workers", type=int, default=2, help="worker processes")
     parser.add_argument("--points-out", type=Path, help="also write all points per link (.jsonl)")
@@ -37,11 +37,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import time
-
-    from data_prep.contacts import annotate_table, contact_stats
-    from dexter_lm.grasp.table import read_grasp_table, write_grasp_table
-
     if not args.threshold > 0:
         raise ValueError(
             f"--threshold: must be a positive distance in metres, got {args.threshold}"
@@ -53,6 +48,12 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.workers < 1:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    if not args.table.is_file():
+        raise FileNotFoundError(f"--table: grasp table not found: {args.table}")
+    # MuJoCo and the table reader only once the arguments are checked
+    from data_prep.contacts import annotate_table, contact_stats
+    from dexter_lm.grasp.table import read_grasp_table, write_grasp_table
+
     table = read_grasp_table(args.table)
     start = time.perf_counter()
     out, results = annotate_table(

@@ -11,6 +11,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from dexter_lm.io.paths import check_not_nested, check_output_dir
+from dexter_lm.parallel import TaskFailed, run_tasks
 
 DESCRIPTION = """\
 Build an object store: for every object a mesh in metres with its parts, convex pieces (CoACD,
@@ -73,11 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
 
 
-def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
-    """(object_id, kind, payload) for every object the command should produce."""
-    from data_prep.objects.mesh_import import MESH_SUFFIXES, find_meshes, mesh_object_id
-    from data_prep.objects.procedural import FAMILIES
-
+def _check_arguments(args: argparse.Namespace) -> None:
+    """The checks that need no mesh library, so that a mistake is reported at once."""
     if args.per_family < 0:
         raise ValueError(f"--per-family: must be >= 0, got {args.per_family}")
     if args.seed < 0:
@@ -88,11 +86,20 @@ def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
         raise ValueError(f"--points: must be >= 1, got {args.points}")
     if args.mesh_scale is not None and not args.mesh_scale > 0:
         raise ValueError(f"--mesh-scale: must be a positive number, got {args.mesh_scale}")
-
+    if args.mesh_dir is not None and not args.mesh_dir.is_dir():
+        raise FileNotFoundError(f"--mesh-dir: mesh folder not found: {args.mesh_dir}")
     check_output_dir(args.out, "--out", {})
     if args.mesh_dir is not None:
         # the store's own mesh.obj files would be imported as new objects on the next run
         check_not_nested(args.out, "--out", args.mesh_dir, "--mesh-dir")
+
+
+def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
+    """(object_id, kind, payload) for every object the command should produce."""
+    # the mesh libraries (trimesh) are imported by the run, not by `dexter prep objects --help`
+    from data_prep.objects.mesh_import import MESH_SUFFIXES, find_meshes, mesh_object_id
+    from data_prep.objects.procedural import FAMILIES
+
     spec = args.families if args.families is not None else (None if args.mesh_dir else "all")
     families: list[str] = []
     if spec:
@@ -122,6 +129,7 @@ def _tasks(args: argparse.Namespace) -> list[tuple[str, str, object]]:
 
 def _work(task, out, mesh_dir, mesh_scale, n_points, seed, coacd, cache_dir):
     """Build and store one object; returns (object_id, convex seconds, pieces, error or None)."""
+    # in the worker: the mesh libraries are imported by the run, not by the parser
     from data_prep.objects.mesh_import import import_mesh
     from data_prep.objects.pipeline import make_record
     from data_prep.objects.procedural import generate_object
@@ -148,6 +156,8 @@ def _work_star(task_and_common: tuple) -> tuple:
 
 
 def run(args: argparse.Namespace) -> int:
+    _check_arguments(args)
+    # the object pipeline (trimesh, CoACD) only once the arguments are checked
     from data_prep.objects.convex import FAST_COACD, CoacdParams
     from data_prep.objects.store import ObjectStore
 
@@ -176,8 +186,6 @@ def run(args: argparse.Namespace) -> int:
             results.append(_work(task, *common))
             bar.update()
     else:
-        from dexter_lm.parallel import TaskFailed, run_tasks
-
         # a worker that dies (out of memory on a huge mesh) costs its object, not the run
         for index, result in run_tasks(
             _work_star, [(t, *common) for t in todo], workers=args.workers

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from data_prep.recipe import Recipe, run_recipe  # light: each step imports its own work
 from dexter_lm.io.paths import check_output_dir
 
 DESCRIPTION = """Run a data recipe from configs/: objects, grasp synthesis, then the dataset
@@ -25,8 +26,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from data_prep.recipe import Recipe, run_recipe
-
     recipe = Recipe.load(args.recipe)
     if args.workers is not None:
         if args.workers < 1:

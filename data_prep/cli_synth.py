@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from dexter_lm.hand.templates import TEMPLATES, get_template
 from dexter_lm.io.paths import check_output_dir
 
 DESCRIPTION = """Synthesize grasps for every object of an object store (from `dexter prep
@@ -25,8 +26,6 @@ Example:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from dexter_lm.hand.templates import TEMPLATES
-
     parser.add_argument("--objects", required=True, type=Path, help="object store folder")
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument(
@@ -48,10 +47,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from data_prep.objects.store import ObjectStore
-    from data_prep.synth.runner import plan_units, run_synthesis
-    from dexter_lm.hand.templates import TEMPLATES
-
     for name in ("attempts", "chunks", "workers"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name}: must be >= 1, got {getattr(args, name)}")
@@ -60,13 +55,21 @@ def run(args: argparse.Namespace) -> int:
     if args.timeout is not None and not args.timeout > 0:
         raise ValueError(f"--timeout: must be > 0 seconds, got {args.timeout}")
     check_output_dir(args.out, "--out", {"--objects": args.objects})
+    types = list(TEMPLATES) if args.types == "all" else [t.strip() for t in args.types.split(",")]
+    for name in types:
+        get_template(name)  # an unknown grasp type is named here
+    if not args.objects.is_dir():
+        raise FileNotFoundError(f"--objects: object store not found: {args.objects}")
+    # the object store (trimesh) and the synthesizer (MuJoCo) only after the checks
+    from data_prep.objects.store import ObjectStore
+    from data_prep.synth.runner import plan_units, run_synthesis
+
     store = ObjectStore(args.objects)
     ids = store.ids()
     if not ids:
         raise FileNotFoundError(f"no complete objects in {args.objects} (run dexter prep objects)")
     if args.max_objects:
         ids = ids[: args.max_objects]
-    types = list(TEMPLATES) if args.types == "all" else [t.strip() for t in args.types.split(",")]
     units = plan_units([store.path(i) for i in ids], types, args.chunks, args.attempts, args.seed)
     report = run_synthesis(units, args.out, workers=args.workers, timeout=args.timeout)
     print(json.dumps({k: v for k, v in report.items() if k != "per_type"}, indent=1))

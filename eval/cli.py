@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-from dexter_lm.io.paths import check_output_dir
+import numpy as np
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco: offscreen renders
+from dexter_lm.io.paths import check_output_dir
+from eval.metrics import REGISTRY, names, resolve  # the parser's --no-NAME switches; no torch
 
 DESCRIPTION = """Judge every grasp of a grasp table in MuJoCo simulation.
 
@@ -33,8 +33,6 @@ OUTPUTS = ("eval_info.json", "summary.md", "success_by_object.png", "success_by_
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from eval.metrics import REGISTRY, names
-
     parser.add_argument("grasps", type=Path, help="grasp table (.parquet)")
     parser.add_argument("--protocol", choices=("force", "gravity"), default="force")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (1)")
@@ -86,14 +84,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from eval.api import evaluate_grasps
-    from eval.derive import DeriveRule
-    from eval.metrics import names
-    from eval.protocols import ProtocolConfig
-    from eval.runner import read_items
-
     if args.workers < 1:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     if args.render < 0:
@@ -102,17 +92,27 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"--{name}: must be a positive number, got {value}")
+    if args.limit is not None and args.limit < 1:
+        raise ValueError(f"--limit: must be >= 1, got {args.limit}")
+    disabled = [n for n in names() if getattr(args, f"no_{n}")]
+    resolve(args.metrics, disabled)  # an unknown --metrics name, before the evaluator loads
+    for option, path in (("grasps table", args.grasps), ("--reference", args.reference)):
+        if path is not None and not path.is_file():
+            raise FileNotFoundError(f"{option}: {str(path)!r} not found")
     check_output_dir(
         args.out, "--out", {"grasps table": args.grasps, "--reference": args.reference},
         writes=OUTPUTS + (f"results_{args.protocol}.jsonl",),
     )  # fmt: skip
+    # the evaluator (MuJoCo scenes, the table reader) only once the arguments are checked
+    from eval.api import evaluate_grasps
+    from eval.derive import DeriveRule
+    from eval.protocols import ProtocolConfig
+    from eval.runner import read_items
+
     items = read_items(args.grasps)
     if args.limit is not None:
-        if args.limit < 1:
-            raise ValueError(f"--limit: must be >= 1, got {args.limit}")
         pick = np.random.default_rng(0).permutation(len(items))[: args.limit]
         items = [items[i] for i in sorted(pick)]
-    disabled = [n for n in names() if getattr(args, f"no_{n}")]
     config = ProtocolConfig(args.protocol, timeout_s=args.timeout)
     evaluate_grasps(
         items,

@@ -22,6 +22,7 @@ from pathlib import Path
 import datasets
 import numpy as np
 from datasets import Dataset, DatasetDict
+from tqdm.auto import tqdm
 
 from data_prep.contacts import DEFAULT_THRESHOLD, annotate_table
 from data_prep.dataset.card import write_card
@@ -167,7 +168,8 @@ def _collect_rows(
         grasp = _layout_rows(table.grasps.qpos, cfg.layout, n)
         pre = _layout_rows(table.grasps.pregrasp_qpos, cfg.layout, n)
         squeeze = _layout_rows(table.grasps.squeeze_qpos, cfg.layout, n)
-        for i in range(n):
+        # a row's cloud (the first of each object) and its instructions are the slow part
+        for i in tqdm(range(n), desc="rows", unit="grasp", disable=not cfg.progress):
             oid, scale = table.object_id[i], float(table.object_scale[i])
             category = table.category[i] or _category(oid)
             iid = instance_id(oid, scale)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -28,13 +29,16 @@ The machine's load average is printed too: shared machines make absolute rates n
 """
 
 TARGETS = {"generation": 30.0, "evaluation": 10.0, "contacts": 1000.0, "synthesis": 2.0}
+BENCHMARKS = ("generation", "training", "refinement", "evaluation", "contacts", "synthesis")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2, help="torch threads for the model")
     parser.add_argument("--dexgraspnet", type=Path, default=None, help="DexGraspNet sample dir")
-    parser.add_argument("--only", nargs="*", help="run only these benchmarks")
+    parser.add_argument(
+        "--only", nargs="*", metavar="NAME", help=f"run only these ({', '.join(BENCHMARKS)})"
+    )
     parser.add_argument("--eval-grasps", type=int, default=24)
 
 
@@ -48,6 +52,7 @@ def _dexgraspnet_dir(arg: Path | None) -> Path | None:
 
 
 def _synthesis(workers: int, tmp: Path) -> dict:
+    # the synthesis benchmark's libraries (trimesh, MuJoCo) only when it runs
     import numpy as np
     import trimesh
 
@@ -76,13 +81,20 @@ def _synthesis(workers: int, tmp: Path) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    unknown = sorted(set(args.only or ()) - set(BENCHMARKS))
+    if unknown:
+        raise ValueError(f"--only: unknown {', '.join(unknown)}; known: {', '.join(BENCHMARKS)}")
+    for name in ("workers", "threads", "eval_grasps"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if args.dexgraspnet is not None and not (args.dexgraspnet / "dataset").is_dir():
+        raise ValueError(f"--dexgraspnet: {str(args.dexgraspnet)!r} has no dataset/ folder")
+    # each benchmark's heavy imports (torch, transformers, MuJoCo) only when it runs
     from transformers.utils import logging as hf_logging
 
     hf_logging.set_verbosity_error()
     hf_logging.disable_progress_bar()
-    only = set(
-        args.only or ["generation", "training", "refinement", "evaluation", "contacts", "synthesis"]
-    )
+    only = set(args.only or BENCHMARKS)
     out: dict = {"load_average_1min": round(os.getloadavg()[0], 2), "workers": args.workers}
     dgn = _dexgraspnet_dir(args.dexgraspnet)
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -116,8 +128,6 @@ def run(args: argparse.Namespace) -> int:
 
                 out[name] = run_benchmark(str(table), n=args.eval_grasps, workers=args.workers)
             else:
-                import contextlib
-
                 from data_prep.contacts import benchmark
 
                 with contextlib.redirect_stdout(sys.stderr):  # keep stdout one JSON object

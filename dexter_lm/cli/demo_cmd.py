@@ -118,8 +118,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--samples, --objects and --workers: must be >= 1")
     if args.model is not None and not args.model.exists():
         raise ValueError(f"--model: {str(args.model)!r} does not exist")
-    if not args.temperature > 0:
-        raise ValueError(f"--temperature: must be > 0, got {args.temperature}")
+    if not args.temperature >= 0:  # 0 is greedy decoding
+        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
     if args.render < 0:
         raise ValueError(f"--render: must be >= 0, got {args.render}")
     if args.out.exists() and not args.out.is_dir():

@@ -122,6 +122,7 @@ def load_object_points(path: Path, scale: float, n: int, seed: int) -> np.ndarra
 def collision_mesh(path: Path, out: Path, decompose: bool) -> Path:
     """The OBJ the simulator collides for mesh ``path``: the file itself when it holds convex
     pieces (or ``decompose`` is off), else its convex pieces written to ``OUT_STEM.convex.obj``."""
+    # the mesh libraries (scipy, trimesh, CoACD) only for a mesh --object, never for --help
     from data_prep.objects.convex import faces_on_hull
     from dexter_lm.geometry.convex_obj import load_convex_pieces
 
@@ -164,6 +165,10 @@ def check_arguments(args: argparse.Namespace) -> bool:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.threads < 0:
         raise ValueError(f"--threads: must be >= 0, got {args.threads}")
+    if not args.temperature >= 0:  # 0 is greedy decoding
+        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
+    if not 0 < args.top_p <= 1:
+        raise ValueError(f"--top-p: must be in (0, 1], got {args.top_p}")
     is_mesh = suffix in MESH_SUFFIXES
     if args.candidates > 1 and not (args.refine and is_mesh):
         raise ValueError("--candidates: ranking needs refinement and a mesh --object (it scores "
@@ -176,6 +181,7 @@ def check_arguments(args: argparse.Namespace) -> bool:
 def run(args: argparse.Namespace) -> int:
     is_mesh = check_arguments(args)
     checks.check_generate_files(args, MESH_SUFFIXES)  # outputs spare inputs; files readable
+    # torch, transformers and the model only once the arguments and files are checked
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.grasp.table import GraspTable, write_grasp_table

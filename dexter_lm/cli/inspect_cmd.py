@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dexter_lm.grasp.constants import CONTACT_THRESHOLD
+
 DESCRIPTION = """Summarise a grasp table: counts per object, source and grasp type, and per
 object the fraction of grasps with at least two hand links within 5 mm of the surface and the
 max hand-into-object penetration (MuJoCo collision distances on the object's convex pieces).
@@ -19,11 +21,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("table", type=Path, help="grasp table (.parquet)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
-        "--contact-threshold", type=float, default=0.005, help="contact distance in m (0.005)"
+        "--contact-threshold",
+        type=float,
+        default=CONTACT_THRESHOLD,
+        help=f"contact distance in m ({CONTACT_THRESHOLD})",
     )
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.table.is_file():
+        raise FileNotFoundError(f"grasp table not found: {args.table}")
+    if not args.contact_threshold > 0:
+        raise ValueError(f"--contact-threshold: must be > 0, got {args.contact_threshold}")
+    # the table reader (pyarrow) and MuJoCo's distances only once the arguments are checked
     from dexter_lm.grasp.summary import summarize_table
     from dexter_lm.grasp.table import read_grasp_table
 

@@ -63,8 +63,8 @@ def run(args: argparse.Namespace) -> int:
                  "candidates"):  # fmt: skip
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
-    if not args.temperature > 0:
-        raise ValueError(f"--temperature: must be > 0, got {args.temperature}")
+    if not args.temperature >= 0:  # 0 is greedy decoding
+        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
     if not (args.data / "grasps").is_dir():
         raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder (no grasps/ in it)")
     for option, path in (("--model", args.model), ("--woer", args.woer)):

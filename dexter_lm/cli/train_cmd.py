@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from dexter_lm.io.paths import check_output_dir
+from dexter_lm.training.config import load_config
 
 DESCRIPTION = """Train a DextER grasp model.
 
@@ -37,13 +38,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from transformers.utils import logging as hf_logging
-
-    from dexter_lm.training.config import load_config
-    from dexter_lm.training.trainer import train
-
-    hf_logging.set_verbosity_error()
-    hf_logging.disable_progress_bar()
     config = args.config
     if config is None and args.resume:
         config = args.output_dir / "run_config.yaml"
@@ -58,7 +52,14 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(
         args.output_dir, "--output-dir", {"--data": args.data, "--config": args.config}, written
     )
-    cfg = load_config(config, args.overrides)
+    cfg = load_config(config, args.overrides)  # a bad key or value is named here, before torch
+    # torch and transformers only once the arguments, the files and the config are checked
+    from transformers.utils import logging as hf_logging
+
+    from dexter_lm.training.trainer import train
+
+    hf_logging.set_verbosity_error()
+    hf_logging.disable_progress_bar()
     summary = train(
         cfg,
         args.data,
