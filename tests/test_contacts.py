@@ -75,8 +75,9 @@ def test_points_lie_on_the_object_surface(annotated, dexgraspnet_table):
     for (_, path, scale), rows in list(t.groups().items())[::5]:
         pieces = load_convex_pieces(path, scale)
         pick = rng.choice(rows, size=min(10, len(rows)), replace=False)
+        # every DexGraspNet grasp touches the object with at least two links
+        assert all(len(results[r].points) >= 2 for r in pick)
         pts = np.concatenate([p for r in pick for p in results[r].points.values()])
-        assert len(pts) > 0
         assert _surface_distance(pts, pieces).max() < 1e-3
 
 

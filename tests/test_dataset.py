@@ -78,10 +78,12 @@ def test_splits_hold_out_objects_and_grasp_types(built):
     assert sum(len(dd[s]) for s in SPLITS) == len(table) == info["num_grasps"]
     held = set(info["held_out_objects"])
     assert len(held) == 2
+    # the seeded split of the fixture's rows
+    sizes = {"train": 19, "seen_val": 5, "unseen_obj": 12, "unseen_grasp": 12, "unseen_both": 6}
+    assert {s: len(dd[s]) for s in SPLITS} == info["splits"] == sizes
     for s in SPLITS:
         bases = set(dd[s]["base_object_id"])
         types = set(dd[s]["grasp_type"])
-        assert len(dd[s]) > 0, s
         if s in ("unseen_obj", "unseen_both"):
             assert bases <= held
         else:

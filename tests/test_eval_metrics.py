@@ -34,7 +34,7 @@ def test_q1_positive_for_an_enclosing_grasp_zero_for_one_side():
     # six contacts pushing inwards on a unit-ish box: force closure
     pts = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]]) * 0.03
     normals = -pts / 0.03
-    assert q1_metric(pts, normals) > 0
+    assert q1_metric(pts, normals) == pytest.approx(0.0146969, rel=1e-4)
     one_side = q1_metric(pts[:1].repeat(3, 0) + [[0, 0, 0], [0, 0.01, 0], [0, 0, 0.01]],
                          normals[:1].repeat(3, 0))  # fmt: skip
     assert one_side == 0.0
@@ -42,7 +42,7 @@ def test_q1_positive_for_an_enclosing_grasp_zero_for_one_side():
     from eval.metrics.grasp_level import q1_bench_metric
 
     small, big = q1_bench_metric(pts, normals), q1_bench_metric(pts * 10, normals)
-    assert small > 0 and small == pytest.approx(big, rel=1e-4)
+    assert small == pytest.approx(0.244941, rel=1e-4) and small == pytest.approx(big, rel=1e-4)
     assert q1_bench_metric(pts[:1].repeat(2, 0) + [[0, 0, 0], [0, 0.01, 0]],
                            normals[:1].repeat(2, 0)) == 0.0  # fmt: skip
 
@@ -53,7 +53,8 @@ def test_grasp_metrics_separate_good_far_and_deep(scene):
     assert good["q1_bench"] == 0.0 and far["q1_bench"] == 0.0
     assert good["contact_count"] >= 10 and far["contact_count"] == 0
     assert good["contact_distance_mm"] < 1.0 < far["contact_distance_mm"]
-    assert good["q1"] > 0 and far["q1"] == 0
+    assert good["q1"] == pytest.approx(0.0080456, rel=1e-3) and far["q1"] == 0
+    assert good["valid_q1"] == good["q1"]  # the wrap is shallow enough for its Q1 to count
     assert deep["max_penetration_mm"] > 10 and deep["valid_q1"] == 0.0
     assert deep["penetration_volume_cm3"] > 1.0 > good["penetration_volume_cm3"]
     assert far["penetration_volume_cm3"] == 0.0

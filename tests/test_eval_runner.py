@@ -98,8 +98,9 @@ def test_cli_writes_report_with_schema(cylinder_path, tmp_path, capsys):
     assert rc == 0
     info = json.loads((out / "eval_info.json").read_text())
     agg = info["aggregate"]
-    assert agg["n"] == 2 and 0.0 <= agg["success_rate"] <= 1.0
+    assert agg["n"] == 2 and agg["n_success"] == 0
     assert agg["success_rate"] == 0.0  # both are known failures
+    assert [g["success"] for g in info["grasps"]] == [False, False]
     assert "max_penetration_mm" in agg and "contact_distance_mm" in agg and "q1" not in agg
     assert "std_joints_rad" in agg  # set metric (diversity) over the object's grasps
     assert set(info["per_object"]) == {"cylinder"}

@@ -35,10 +35,10 @@ def _slots(skeleton: str) -> set[str]:
     return {name for _, name, _, _ in string.Formatter().parse(skeleton) if name}
 
 
-def test_at_least_50_distinct_templates_across_levels():
+def test_63_distinct_templates_across_levels():
     templates = all_templates()
-    assert len(set(templates.values())) >= 50
-    assert len(PHYSICAL_TEMPLATES) >= 20 and len(FUNCTIONAL_TEMPLATES) >= 20
+    assert len(templates) == len(set(templates.values())) == 63
+    assert len(PHYSICAL_TEMPLATES) == 37 and len(FUNCTIONAL_TEMPLATES) == 26
     for tid, skeleton in templates.items():
         assert _slots(skeleton) & {"obj", "intent_obj"}, f"{tid} never names the object"
 
@@ -86,7 +86,7 @@ def test_paraphrase_variety_per_grasp_type():
             "mug", ["handle"], list(HOOK), "Fixed Hook", np.random.default_rng(seed), n=2
         )
     }
-    assert len(texts) >= 40  # far more than one sentence per type
+    assert len(texts) == 54  # 60 sentences drawn at these seeds, 54 different
 
 
 def test_finger_names_come_from_links():

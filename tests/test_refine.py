@@ -342,7 +342,8 @@ def test_polish_turns_a_dropping_grasp_into_one_that_holds(refiner, pieces, prox
     assert before < refiner.config.polish_below, f"test setup: scores {before}"
     assert not SuccessTest(scene).check(settled[0]).success, "test setup: must drop"
     polished, moves = refiner.polish(settled, proximity)
-    assert moves[0] >= 1 and grasp_scores(polished, proximity)[0] > before
+    assert moves.tolist() == [3]  # three hill-climb moves from the settled pose
+    assert grasp_scores(polished, proximity)[0] > refiner.config.polish_below > before
     assert -proximity.query(polished).distance.min() < 0.0025
     assert SuccessTest(scene).check(polished[0]).success
     same, none = refiner.polish(np.stack([WRAP_QPOS, WRAP_QPOS]), proximity)

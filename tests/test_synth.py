@@ -44,7 +44,12 @@ def test_templates_are_named_by_feix_and_within_limits():
     from dexter_lm.hand.model import ShadowHand
 
     hand = ShadowHand()
-    assert len(TEMPLATES) >= 12
+    assert list(TEMPLATES) == [
+        "Large Diameter", "Small Diameter", "Medium Wrap", "Adducted Thumb", "Prismatic 4 Finger",
+        "Prismatic 3 Finger", "Prismatic 2 Finger", "Palmar Pinch", "Power Sphere", "Power Disk",
+        "Precision Sphere", "Tripod", "Tip Pinch", "Parallel Extension", "Quadpod", "Lateral",
+        "Fixed Hook", "Sphere 4 Finger", "Sphere 3 Finger",
+    ]  # fmt: skip
     assert len({t.feix_id for t in TEMPLATES.values()}) == len(TEMPLATES)
     for t in TEMPLATES.values():
         for q in (t.open, t.close):
@@ -57,7 +62,8 @@ def test_kept_grasps_pass_the_success_test_again(cylinder):
     _, obj = cylinder
     synth = Synthesizer(obj)
     result = synth.run(get_template("Large Diameter"), attempts=8, seed=1)
-    assert result.stats.success >= 1, result.stats
+    assert result.stats.success == 1, result.stats  # at this seed: one of eight attempts holds
+    assert len(result.qpos) == 1
     assert result.stats.attempts == 8
     for q, pre, sq in zip(result.qpos, result.pregrasp, result.squeeze):
         verdict = judge_grasp(synth.scene, EvalItem("g", "cyl-0", "", 1.0, q, pre, sq), metrics=())

@@ -202,7 +202,8 @@ def test_pretrained_tokenizer_gets_spec_tokens(tmp_path, cls):
         "<|endoftext|>"
     )
     assert min(loaded.convert_tokens_to_ids(t) for t in SPEC.link_tokens) >= before
-    assert loaded.pad_token is not None
+    # a pretrained tokenizer keeps its own pad token; one without gets the spec's
+    assert loaded.pad_token == (original.pad_token or SPEC.pad_token)
     # Saved with the spec tokens, it loads identically and needs nothing more.
     loaded.save_pretrained(tmp_path / "with_spec")
     again = load_text_tokenizer(tmp_path / "with_spec")
