@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.io.atomic import atomic_write_bytes, atomic_write_text
 from eval.metrics import REGISTRY, names
 from eval.metrics.set_level import SetHelper
@@ -81,10 +82,10 @@ def _valid_qpos(items) -> tuple[np.ndarray, list[str]]:
     rows, ids = [], []
     for it in items:
         q = None if it.qpos is None else np.asarray(it.qpos, dtype=np.float64).reshape(-1)
-        if q is not None and q.shape == (29,) and np.isfinite(q).all():
+        if q is not None and q.shape == (POSE_DIM,) and np.isfinite(q).all():
             rows.append(q)
             ids.append(it.grasp_id)
-    return (np.asarray(rows) if rows else np.zeros((0, 29))), ids
+    return (np.asarray(rows) if rows else np.zeros((0, POSE_DIM))), ids
 
 
 def set_metrics_per_object(

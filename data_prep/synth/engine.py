@@ -21,6 +21,7 @@ import numpy as np
 
 from data_prep.objects.store import read_meta
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.rotation import quat_to_matrix, rotation_angle_between
 from dexter_lm.hand.closing import FINGER_JOINTS, close_fingers
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
@@ -113,7 +114,7 @@ class TemplateGeometry:
         d = self.data
         d.qpos[:] = 0
         d.qpos[3] = 1.0
-        d.qpos[7:29] = joints
+        d.qpos[7:POSE_DIM] = joints
         mujoco.mj_kinematics(self.model, d)
 
     def _geom(self, body: str) -> int:
@@ -212,7 +213,7 @@ class Synthesizer:
     def _place(self, template: GraspTemplate, rng: np.random.Generator, stats: AttemptStats):
         pts, nrm = self.obj.points, self.obj.normals
         i = int(rng.integers(len(pts)))
-        q = np.zeros(29)
+        q = np.zeros(POSE_DIM)
         q[7:] = template.open
         if template.approach == "palm":
             standoff = rng.uniform(*template.standoff)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
 from dexter_lm.hand.templates import GraspTemplate
@@ -21,7 +22,7 @@ FINGER_JOINTS = {
     "mf": slice(11, 15),
     "rf": slice(15, 19),
     "lf": slice(19, 24),
-    "th": slice(24, 29),
+    "th": slice(24, POSE_DIM),
 }  # fmt: skip  (slices of the 29-vector)
 FINGER_LINKS = {
     f: np.array([i for i, link in enumerate(CONTACT_LINKS) if finger_of_link(link) == f])
