@@ -14,8 +14,8 @@ build (contacts and instructions included). Every step resumes, so rerunning aft
 continues. The dataset lands in OUT/dataset.
 
 Examples:
-  dexter prep recipe configs/data_tiny.yaml --out runs/data_tiny      # < 1 minute
-  dexter prep recipe configs/data_default.yaml --out runs/data        # about an hour
+  dexter prep recipe configs/data_tiny.yaml --out runs/data_tiny      # a smoke test
+  dexter prep recipe configs/data_default.yaml --out runs/data        # sized for an hour on 2 cores
 """
 
 

@@ -46,7 +46,7 @@ from dexter_lm.hand.names import CONTACT_LINKS
 from dexter_lm.parallel import raise_lost, run_tasks
 
 DEFAULT_THRESHOLD = CONTACT_THRESHOLD  # m, signed distance link geom ↔ object convex piece
-CHUNK = 2048  # grasps per worker task: large enough to amortise a scene compile (~30 ms)
+CHUNK = 2048  # grasps per worker task: large enough to amortise a scene compile
 
 Pieces = list[tuple[np.ndarray, np.ndarray]]
 

@@ -2,7 +2,7 @@
 
 The shipped model is a few million parameters: one decoding step is a handful of small matrix
 products, too small to split across cores. Extra OpenMP threads then only spin-wait, and on a
-loaded machine they made sampling 3× and refinement 10× slower (see the README's benchmarks).
+loaded machine they make sampling and refinement several times slower (docs/benchmarks.md).
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ class Verdict:
 class SuccessTest:
     """The simulator's success test for candidates on one object (the data engine calls this).
 
-    The scene compiles once (~0.05 s); each :meth:`check` resets it fully, so the verdict of a
+    The scene compiles once; each :meth:`check` resets it fully, so the verdict of a
     candidate never depends on the ones checked before it.
     """
 

@@ -3,7 +3,7 @@ and peak memory. Run ``python -m dexter_lm.benchmarks.model`` (prints one JSON o
 
 The model is the default architecture (configs/cpu.yaml sizes), untrained, on a synthetic
 dataset: speed does not depend on the weights, except through sequence length, so the contact
-section is capped at ``max_contacts`` (trained models write ~3–6 contacts).
+section is capped at ``max_contacts`` (a trained model writes a handful).
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@
 (scipy ``from_euler("xyz")``), both in the frame of the object mesh multiplied by ``scale``
 (object at the origin, unrotated). No palm offset: the OpenAI model's 0.034 m wrist-to-palm
 offset belongs to the wrist, not to the grasp. Joints map one-to-one by name (J0 free).
-Checked by ``dexter inspect`` on the public release: 100 % of grasps have ≥ 2 links within
-5 mm, median max penetration ≈ 1 mm.
+Checked with ``dexter inspect`` on the public release, whose grasps then touch the object with
+at least two links and barely penetrate it (docs/data.md; ``tests/test_import.py`` checks it).
 
 ``dexgys28`` (DexGYS "Grasp as You Say", ``dex_grasp`` of its JSON records): translation (3)
 + axis-angle (3) + 22 joints in the ``robot0:`` (DexGraspNet) order. The hand is the same

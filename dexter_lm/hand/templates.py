@@ -10,7 +10,7 @@ A template says how a grasp of that type starts and closes:
   ``min_contacts`` of them);
 - ``approach``: ``"palm"`` (palm faces a surface point, power grasps) or ``"pinch"`` (the thumb
   tip and the centroid of the opposing fingertips align with a pair of roughly opposite surface
-  points, precision grasps: random placement leaves precision grips at 0 % yield).
+  points, precision grasps: random placement almost never yields a precision grip).
 
 Joint conventions (OpenAI model): flexion J2/J1/J0 positive curls a finger towards the palm
 side (−y of the palm frame); FFJ3/MFJ3 positive spread towards the index side; the thumb
@@ -173,8 +173,8 @@ TEMPLATES: dict[str, GraspTemplate] = {
 
 def _widen_pinch_preshapes(templates: dict[str, GraspTemplate]) -> None:
     # A pinch approaches with the pads apart by more than the object is wide: the pinch
-    # fingers start nearly straight and the thumb barely flexed (measured apertures then
-    # 6–9 cm instead of 1.6–4.8 cm, which left thin objects as the only pinchable ones).
+    # fingers start nearly straight and the thumb barely flexed (apertures of 6–9 cm instead of
+    # 1.6–4.8 cm, which left thin objects as the only pinchable ones).
     for t in templates.values():
         if t.approach != "pinch" or t.lateral:
             continue
