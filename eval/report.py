@@ -209,11 +209,27 @@ def markdown_summary(info: dict) -> str:
     if lost:
         lines += ["", f"Warning: {lost} grasp(s) lost their worker process twice and were not "
                   "judged; rerun the same command to judge them."]  # fmt: skip
+    lines += _per_type_lines(info, fmt)
     set_keys = info.get("set_metric_keys", [])
     if set_keys:
         lines += ["", "Set metrics (mean over objects): " + ", ".join(
             f"{k} {fmt(info['aggregate'][k])}" for k in set_keys)]  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+TYPE_COLUMNS = ("n", "success_rate", "type_fidelity", "type_link_recall", "naturalness")
+
+
+def _per_type_lines(info: dict, fmt) -> list[str]:
+    """The per-grasp-type table (success, type fidelity, naturalness), when grasps have types."""
+    groups = info.get("per_grasp_type", {})
+    if not groups or set(groups) == {"unknown"}:
+        return []
+    cols = [c for c in TYPE_COLUMNS if any(c in g for g in groups.values())]
+    lines = ["", "| grasp type | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for name in sorted(groups):
+        lines.append(f"| {name} | " + " | ".join(fmt(groups[name].get(c)) for c in cols) + " |")
+    return lines
 
 
 def write_plots(out_dir: Path, info: dict) -> list[Path]:

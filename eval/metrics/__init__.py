@@ -11,7 +11,7 @@ Register a new one with :func:`register`; it is then enabled by default and swit
 
 from __future__ import annotations
 
-from eval.metrics import grasp_level, set_level  # noqa: F401  (importing registers them)
+from eval.metrics import grasp_level, set_level, taxonomy  # noqa: F401  (importing registers them)
 from eval.metrics.registry import REGISTRY, GraspContext, Metric, register
 
 __all__ = ["REGISTRY", "GraspContext", "Metric", "grasp_metrics", "names", "register", "resolve"]
