@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "prep": ("dexter_lm.cli.prep_cmd", "data engine: objects, synth, contacts, build"),
     "train": ("dexter_lm.cli.train_cmd", "train a DextER grasp model (or --resume a run)"),
     "generate": ("dexter_lm.cli.generate_cmd", "generate grasps for an object + instruction"),
+    "convert": ("dexter_lm.cli.convert_cmd", "dexterous grasps to parallel-gripper poses"),
     "eval": ("eval.cli", "evaluate grasps in MuJoCo simulation"),
     "bench": ("dexter_lm.cli.bench_cmd", "run every benchmark, print one JSON object"),
     "probe": ("dexter_lm.cli.probe_cmd", "measure a model quickly on fixed rows (minutes)"),

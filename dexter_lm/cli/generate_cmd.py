@@ -16,6 +16,9 @@ DESCRIPTION = """Generate grasps with a trained DextER model.
   dexter generate --model RUN_OR_MODEL_DIR --object mug.obj --instruction "hold the mug by its
       handle" --num-samples 16 --out grasps.parquet
   ... --contact rh_thdistal@0.01,0.0,0.05 --contact rh_ffdistal      # steering (Steer-k)
+  ... --grasp-type Tripod                                   # a Feix grasp type by name
+  ... --grasp-type Tripod --gripper 0,0,0.05,1,0,0,0,0.04   # where a parallel gripper holds it
+  ... --gripper-table grippers.parquet --gripper-row g000012    # a `dexter convert` row
 
 --object: a mesh (obj/stl/ply/glb/off; surface-sampled with --cloud-points points) or a point
 cloud .npy (P, 3) / .npz with a `points` array, in metres in the object frame (times --scale).
@@ -31,6 +34,16 @@ cloud fit only. --candidates C samples C refined grasps for each one written and
 by the force closure (Q1) of its settled contacts (no simulation; a mesh and refinement
 needed), for C times the sampling and refinement time. What each step does and why:
 docs/refinement.md.
+
+Grasp types and gripper poses (docs/taxonomy.md): --grasp-type NAME appends the fixed sentence
+" Use a NAME grasp." to the instruction (a model trained with data.grasp_type_prompt > 0 reads
+it) and records NAME as each grasp's grasp_type, which `dexter eval`'s type fidelity checks;
+an unknown name is an error listing the 19 known ones. --gripper x,y,z,qw,qx,qy,qz,width is a
+parallel-gripper grasp in the object frame (closing axis = the rotation's x, from the thumb's
+or palm's jaw to the other): the type's reference link (the thumb tip, or the palm for a palm
+type) is steered to where the first jaw meets the object along the closing line, and an
+opposing fingertip to where the second does (thumb and index without --grasp-type). Refinement
+keeps steered links on their points.
 
 Collision geometry: MuJoCo collides every mesh as its convex hull, so a plain mesh (no convex
 pieces in it) is first split into convex pieces (its convex parts as their hulls, the rest by
@@ -49,6 +62,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--instruction", required=True, help="what the grasp is for")
     parser.add_argument(
         "--contact", action="append", default=[], help="steering contact link[@x,y,z]"
+    )
+    parser.add_argument(
+        "--grasp-type",
+        default=None,
+        help='a Feix grasp type to ask for ("Tripod"; see docs/taxonomy.md): appends " Use a '
+        'Tripod grasp." to the instruction and records the type in the table',
+    )
+    parser.add_argument(
+        "--gripper",
+        default=None,
+        metavar="X,Y,Z,QW,QX,QY,QZ,WIDTH",
+        help="a parallel-gripper pose (object frame, metres): the grasp's opposing links are "
+        "steered to where its jaws meet the object",
+    )
+    parser.add_argument(
+        "--gripper-table",
+        type=Path,
+        default=None,
+        help="take the gripper pose from this `dexter convert` table (.parquet / .json); its "
+        "row's grasp type is used unless --grasp-type is given",
+    )
+    parser.add_argument(
+        "--gripper-row", default="0", help="grasp_id or index of the --gripper-table row (0)"
     )
     parser.add_argument("--num-samples", type=int, default=8)
     parser.add_argument("--out", type=Path, required=True, help="output grasp table (.parquet)")
@@ -175,7 +211,70 @@ def check_arguments(args: argparse.Namespace) -> bool:
                          "the settled contacts on the mesh)")  # fmt: skip
     if args.model is not None and not args.model.exists():
         raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    if args.grasp_type is not None:
+        from dexter_lm.hand.templates import get_template
+
+        try:
+            get_template(args.grasp_type)
+        except ValueError as err:
+            raise ValueError(f"--grasp-type: {err}") from None
+    if args.gripper is not None and args.gripper_table is not None:
+        raise ValueError("--gripper: give either --gripper or --gripper-table, not both")
+    if args.gripper is not None:
+        parse_gripper(args.gripper)
+    if args.gripper_table is not None and not args.gripper_table.is_file():
+        raise FileNotFoundError(f"--gripper-table: {str(args.gripper_table)!r} not found")
     return is_mesh
+
+
+def parse_gripper(text: str) -> np.ndarray:
+    """``x,y,z,qw,qx,qy,qz,width`` → 8 floats (ValueError naming --gripper)."""
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        raise ValueError(f"--gripper: {text!r} is not 8 comma-separated numbers") from None
+    if values.shape != (8,) or not np.isfinite(values).all():
+        raise ValueError(f"--gripper: expected x,y,z,qw,qx,qy,qz,width (8 finite numbers), got "
+                         f"{text!r}")  # fmt: skip
+    if np.linalg.norm(values[3:7]) < 1e-6 or values[7] < 0:
+        raise ValueError(f"--gripper: the quaternion must be non-zero and the width >= 0 in "
+                         f"{text!r}")  # fmt: skip
+    return values
+
+
+def trained_with_grasp_types(model_dir: Path) -> bool:
+    """Whether the model's run config put grasp types into training prompts."""
+    import yaml
+
+    path = Path(model_dir) / "run_config.yaml"
+    try:
+        cfg = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError):
+        return False
+    share = (cfg.get("data") or {}).get("grasp_type_prompt", 0.0)
+    return isinstance(share, (int, float)) and share > 0
+
+
+def gripper_arguments(args: argparse.Namespace):
+    """(GripperPose or None, grasp type or None) from --gripper / --gripper-table and
+    --grasp-type (a table row's type stands in when --grasp-type is not given)."""
+    from dexter_lm.grasp.gripper_table import gripper_from_row, pick_row, read_gripper_table
+    from dexter_lm.grasp.opposition import GripperPose
+    from dexter_lm.grasp.taxonomy import known_grasp_type
+
+    if args.gripper is not None:
+        return GripperPose.from_vector(parse_gripper(args.gripper)), args.grasp_type
+    if args.gripper_table is None:
+        return None, args.grasp_type
+    try:
+        row = pick_row(read_gripper_table(args.gripper_table), args.gripper_row,
+                       args.gripper_table)  # fmt: skip
+    except ValueError as err:
+        raise ValueError(f"--gripper-table: {err}") from None
+    row_type = row.get("grasp_type")
+    return gripper_from_row(row), args.grasp_type or (
+        row_type if known_grasp_type(row_type) else None
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -189,6 +288,12 @@ def run(args: argparse.Namespace) -> int:
     model, processor, model_dir = load_model(args.model)
     points = load_object_points(args.object, args.scale, args.cloud_points, args.seed)
     checks.check_generate_object(args, points, processor, model)  # units, placement, prompt
+    gripper, grasp_type = gripper_arguments(args)
+    if grasp_type is not None and not trained_with_grasp_types(model_dir):
+        print(f"note: {model_dir} was trained without grasp types in its prompts "
+              "(data.grasp_type_prompt 0), so it reads the type's sentence as unseen text; "
+              "the type is still recorded, and --gripper steering still applies",
+              file=sys.stderr)  # fmt: skip
     collide = collision_mesh(args.object, args.out, args.decompose) if is_mesh else None
     pieces = load_convex_pieces(collide, args.scale) if collide and args.refine else None
     options = GenerationOptions(
@@ -204,7 +309,7 @@ def run(args: argparse.Namespace) -> int:
     )
     result = generate_grasps(
         model, processor, GraspObject(points, pieces=pieces), args.instruction, args.contact,
-        options,
+        options, grasp_type=grasp_type, gripper=gripper,
     )  # fmt: skip
     pred = result.grasps
     n = len(pred.grasps)
@@ -217,12 +322,15 @@ def run(args: argparse.Namespace) -> int:
         object_scale=np.full(n, args.scale),
         contacts=[[(l, p) for l, p in cs if p is not None] for cs in pred.contacts],
         instruction=[args.instruction] * n,
+        grasp_type=[grasp_type] * n,
         source="dexter-lm",
         extra={
             "model": str(model_dir),
             "steering": list(args.contact),
             "refined": pred.stats.get("refine"),
             "candidates": args.candidates,
+            "grasp_type": grasp_type,
+            "gripper": None if gripper is None else gripper.to_vector().tolist(),
         },
     )
     write_grasp_table(args.out, table)

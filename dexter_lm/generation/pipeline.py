@@ -23,6 +23,8 @@ import numpy as np
 
 from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
 from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.opposition import GripperPose, gripper_steering
+from dexter_lm.grasp.taxonomy import with_grasp_type
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
 from dexter_lm.refinement import GraspRefiner, keep_best, refine_prediction
@@ -111,12 +113,23 @@ def generate_grasps(
     contacts: Any = None,
     options: GenerationOptions = GenerationOptions(),
     refiner: GraspRefiner | None = None,
+    *,
+    grasp_type: str | None = None,
+    gripper: GripperPose | None = None,
 ) -> GenerationResult:
     """Grasps of ``obj`` for ``instruction``, steered by ``contacts`` (strings
     ``"link[@x,y,z]"`` or (link, xyz | None) pairs, object frame), as ``options`` say.
-    ``refiner`` is reused when given (building one compiles the hand model)."""
+    ``refiner`` is reused when given (building one compiles the hand model).
+
+    ``grasp_type`` (a Feix name, :mod:`dexter_lm.grasp.taxonomy`) appends the type's fixed
+    sentence to the instruction; ``gripper`` (a parallel-gripper pose in the object frame)
+    steers the type's two opposing links to where its jaws meet the object, before any
+    ``contacts`` (:func:`~dexter_lm.grasp.opposition.gripper_steering`)."""
     o = options
+    instruction = with_grasp_type(instruction, grasp_type)
     steer = parse_contacts(contacts)
+    if gripper is not None:
+        steer = gripper_steering(gripper, obj.points, grasp_type) + steer
     C = o.candidates
     if C > 1 and not obj.pieces:
         raise ValueError("candidates: ranking needs the object's convex pieces (a mesh): it "

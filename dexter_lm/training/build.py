@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from dexter_lm.grasp.taxonomy import grasp_type_phrase
+from dexter_lm.hand.templates import TEMPLATES
 from dexter_lm.modeling.configuration_dexter import DexterConfig
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
 from dexter_lm.modeling.processing_dexter import DexterProcessor, fit_grasp_tokenizer
@@ -29,6 +31,8 @@ def build_processor(
         tokenizer = load_text_tokenizer(model_cfg.pretrained_lm, spec)
     else:
         texts = sorted({build_prompt(i, spec) for ins in records.instructions for i in ins})
+        if data_cfg.grasp_type_prompt > 0:  # the type sentences, so each is a few tokens
+            texts += [build_prompt(grasp_type_phrase(t), spec) for t in TEMPLATES]
         tokenizer = train_text_tokenizer(texts, vocab_size=model_cfg.text_vocab_size, spec=spec)
     grasp_tok = fit_statistics(model_cfg, data_cfg, records, objects, spec)
     return DexterProcessor(

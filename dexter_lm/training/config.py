@@ -152,9 +152,18 @@ class DataConfig:
     # force and gravity protocols push along all six axes, so a turned grasp is as valid):
     # "z" about the vertical, "so3" any rotation, "none" as stored
     rotation_augment: str = "none"
+    # share of training examples whose instruction names the row's grasp type with the fixed
+    # sentence generation appends for --grasp-type (dexter_lm.grasp.taxonomy); 0: never
+    grasp_type_prompt: float = 0.0
 
     def __post_init__(self) -> None:
         _require(bool(self.split), "data.split", self.split, "expected a split name")
+        _require(
+            0.0 <= self.grasp_type_prompt <= 1.0,
+            "data.grasp_type_prompt",
+            self.grasp_type_prompt,
+            "expected a share in [0, 1]",
+        )
         _require(
             0.0 <= self.position_dropout <= 1.0,
             "data.position_dropout",

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from dexter_lm.dataset import load as dataset_load
+from dexter_lm.grasp.taxonomy import known_grasp_type, with_grasp_type
 from dexter_lm.modeling.processing_dexter import DexterProcessor
 from dexter_lm.training.augment import random_rotation
 from dexter_lm.training.config import DataConfig
@@ -34,6 +35,7 @@ class GraspRecords:
     contacts: list[list[tuple[str, np.ndarray | None]]]
     instructions: list[list[str]]
     layout: str
+    grasp_types: list[str | None] | None = None  # per row (the dataset's grasp_type column)
 
     def __len__(self) -> int:
         return len(self.object_ids)
@@ -103,7 +105,8 @@ def load_grasps(data_dir: str | Path, split: str = "train") -> GraspRecords:
                 for c in (row or [])
             ]
         )
-    return GraspRecords(list(ds["object_id"]), actions, contacts, instructions, layout)
+    types = list(ds["grasp_type"]) if "grasp_type" in cols else None
+    return GraspRecords(list(ds["object_id"]), actions, contacts, instructions, layout, types)
 
 
 class TrainingStream:
@@ -151,6 +154,11 @@ class TrainingStream:
         oid = r.object_ids[i]
         ins = r.instructions[i]
         instruction = ins[int(rng.integers(len(ins)))] if len(ins) > 1 else ins[0]
+        share = self.data.grasp_type_prompt if self.train else 0.0
+        if share > 0 and r.grasp_types is not None:  # no draw at 0: the default stream stays
+            gtype = r.grasp_types[i]
+            if rng.random() < share and known_grasp_type(gtype):
+                instruction = with_grasp_type(instruction, gtype)
         contacts = r.contacts[i] if self.data.with_contacts else None
         kind = self.data.rotation_augment if self.train else "none"
         rotation = random_rotation(rng, kind)

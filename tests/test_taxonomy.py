@@ -1,0 +1,387 @@
+"""Grasp taxonomy: the type phrase, type fidelity, naturalness, Contact Web and two-point
+opposition, gripper poses and tables, and the type share of the training stream."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+from eval_fixtures import WRAP_QPOS, cylinder_pieces
+
+from dexter_lm.grasp.gripper_table import (
+    COLUMNS,
+    gripper_from_row,
+    pick_row,
+    read_gripper_table,
+    write_gripper_table,
+)
+from dexter_lm.grasp.naturalness import SCORED, naturalness, naturalness_summary
+from dexter_lm.grasp.opposition import (
+    OPPOSITION,
+    ContactWeb,
+    ContactWebBuilder,
+    GripperPose,
+    OppositionError,
+    OppositionSpec,
+    WebContact,
+    axis_angle_deg,
+    convert_grasps,
+    gripper_pose,
+    gripper_steering,
+    infer_spec,
+    jaw_contacts,
+    two_point_opposition,
+)
+from dexter_lm.grasp.taxonomy import grasp_type_phrase, type_fidelity, with_grasp_type
+from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.hand.names import JOINTS
+from dexter_lm.hand.templates import TEMPLATES
+
+
+def _c(link: str, point, normal, distance: float = 0.0) -> WebContact:
+    n = np.asarray(normal, float)
+    return WebContact(link, np.asarray(point, float), n / np.linalg.norm(n), distance)
+
+
+# -- the phrase -----------------------------------------------------------------------------
+
+
+def test_phrase_is_fixed_and_validated():
+    assert grasp_type_phrase("Tripod") == "Use a Tripod grasp."
+    assert grasp_type_phrase("Adducted Thumb") == "Use an Adducted Thumb grasp."
+    assert with_grasp_type("Hold the mug.", "Tip Pinch") == "Hold the mug. Use a Tip Pinch grasp."
+    assert with_grasp_type("Hold the mug.  ", None) == "Hold the mug.  "
+    with pytest.raises(ValueError, match="known: Large Diameter, Small Diameter"):
+        with_grasp_type("Hold the mug.", "Writing Tripod")
+
+
+# -- type fidelity --------------------------------------------------------------------------
+
+
+def test_type_fidelity():
+    # a tip pinch with thumb and index tips: faithful, both expected links
+    assert type_fidelity(["rh_thdistal", "rh_ffdistal"], "Tip Pinch") == (True, 1.0)
+    # resting on the palm is no pinch
+    assert type_fidelity(["rh_thdistal", "rh_ffdistal", "rh_palm"], "Tip Pinch") == (False, 1.0)
+    # too few links for a power sphere (min_contacts 3), one of its five expected
+    assert type_fidelity(["rh_thdistal", "rh_ffmiddle"], "Power Sphere") == (False, 0.2)
+    # enough links, two expected of five, the palm expected
+    assert type_fidelity(["rh_palm", "rh_ffdistal", "rh_ffmiddle"], "Power Sphere") == (True, 0.4)
+    # enough links but none expected
+    assert type_fidelity(["rh_ffmiddle", "rh_mfmiddle", "rh_rfmiddle"], "Tripod")[0] is False
+
+
+# -- naturalness ----------------------------------------------------------------------------
+
+
+def test_naturalness_bounds():
+    q = np.zeros((3, len(JOINTS)))
+    q[1, JOINTS.index("FFJ3")] = np.radians(18.0)  # spread 3° past the 15° abduction bound
+    q[2, JOINTS.index("THJ0")] = np.radians(-85.0)  # thumb IP flexed 5° past 80°
+    q[2, JOINTS.index("MFJ1")] = np.radians(-10.0)  # PIP hyperextended 10°
+    out = naturalness(q)
+    n = len(SCORED)
+    assert n == 18
+    np.testing.assert_allclose(out["naturalness"], [1.0, (n - 1) / n, (n - 2) / n])
+    assert out["natural"].tolist() == [True, False, False]
+    np.testing.assert_allclose(out["excess_deg"], [0.0, 3.0, 15.0])
+    s = naturalness_summary(q)
+    assert s["natural_rate"] == pytest.approx(1 / 3)
+    assert s["excess_deg"] == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="joints"):
+        naturalness(np.zeros((2, 21)))
+
+
+# -- two-point opposition -------------------------------------------------------------------
+
+
+def _web(**contacts) -> ContactWeb:
+    return ContactWeb(contacts, np.eye(3))
+
+
+def test_pad_one_finger_is_its_contact():
+    web = _web(th=_c("rh_thdistal", [0, 0, 0], [1, 0, 0]),
+               ff=_c("rh_ffdistal", [0.04, 0.01, 0], [-1, 0, 0]))  # fmt: skip
+    o = two_point_opposition(web, OPPOSITION["Tip Pinch"])
+    np.testing.assert_allclose(o.op2, [0.04, 0.01, 0])
+    assert o.angle_deg == pytest.approx(0.0, abs=1e-9)  # a pinch already is two points
+    assert o.width == pytest.approx(np.hypot(0.04, 0.01))
+    # the thumb pushes along x, the axis leaves it by atan(1/4): that is the score's cosine
+    assert o.score == pytest.approx(0.04 / np.hypot(0.04, 0.01))
+
+
+def test_pad_web_meets_edge_in_plane_and_tilted():
+    th = _c("rh_thdistal", [0, 0, 0], [1, 0, 0])
+    ff = _c("rh_ffdistal", [0.05, 0.02, 0], [-1, 0, 0])
+    mf = _c("rh_mfdistal", [0.05, -0.01, 0], [-1, 0, 0])
+    o = two_point_opposition(_web(th=th, ff=ff, mf=mf), OPPOSITION["Tripod"])
+    np.testing.assert_allclose(o.op2, [0.05, 0.0, 0.0], atol=1e-12)  # x-axis meets the edge
+    assert o.on_edge
+    # the grasp's own direction is to the centroid (0.05, 0.005, 0)
+    assert o.angle_deg == pytest.approx(np.degrees(np.arctan2(0.005, 0.05)))
+    assert o.centre_offset == pytest.approx(0.0025)
+    # the thumb's normal tilted 10° out of the fan's plane: projected back into it
+    tilt = _c("rh_thdistal", [0, 0, 0], [np.cos(np.radians(10)), 0, np.sin(np.radians(10))])
+    o = two_point_opposition(_web(th=tilt, ff=ff, mf=mf), OPPOSITION["Tripod"])
+    np.testing.assert_allclose(o.op2, [0.05, 0.0, 0.0], atol=1e-12)
+
+
+def test_pad_web_missed_takes_nearest_edge_point():
+    th = _c("rh_thdistal", [0, 0, 0], [1, -1, 0])  # points below both finger contacts
+    ff = _c("rh_ffdistal", [0.05, 0.02, 0], [-1, 0, 0])
+    mf = _c("rh_mfdistal", [0.05, 0.01, 0], [-1, 0, 0])
+    o = two_point_opposition(_web(th=th, ff=ff, mf=mf), OPPOSITION["Tripod"])
+    assert not o.on_edge
+    np.testing.assert_allclose(o.op2, [0.05, 0.01, 0.0], atol=1e-12)
+
+
+def test_palm_opposition_and_missing_contacts():
+    palm = _c("rh_palm", [0, 0, 0], [0, 0, 1])
+    fingers = {f: _c(f"rh_{f}distal", [0.01 * k, 0.02, 0.05], [0, 0, -1])
+               for k, f in enumerate(("ff", "mf", "rf", "lf"))}  # fmt: skip
+    o = two_point_opposition(_web(palm=palm, **fingers), OPPOSITION["Large Diameter"])
+    np.testing.assert_allclose(o.op2, [0.015, 0.02, 0.05])
+    np.testing.assert_allclose(o.op1, [0.015, 0.02, 0.0])  # foot on the palm's tangent plane
+    np.testing.assert_allclose(o.axis, [0, 0, 1])
+    assert o.angle_deg == pytest.approx(np.degrees(np.arctan2(np.hypot(0.015, 0.02), 0.05)))
+    with pytest.raises(OppositionError, match="palm does not touch") as err:
+        two_point_opposition(_web(**fingers), OPPOSITION["Large Diameter"])
+    assert err.value.reason == "no_reference_contact"
+    with pytest.raises(OppositionError, match="opposing fingers"):
+        two_point_opposition(_web(palm=palm), OPPOSITION["Large Diameter"])
+
+
+def test_specs_follow_templates():
+    assert len(OPPOSITION) == len(TEMPLATES) == 19
+    assert OPPOSITION["Tripod"] == OppositionSpec("pad", ("ff", "mf"))
+    assert OPPOSITION["Lateral"] == OppositionSpec("pad", ("ff",))
+    assert OPPOSITION["Fixed Hook"] == OppositionSpec("palm", ("ff", "mf", "rf", "lf"))
+    assert OPPOSITION["Sphere 3 Finger"] == OppositionSpec("palm", ("ff", "mf"))
+    assert OPPOSITION["Large Diameter"].opposing_link == "rh_mfdistal"
+    assert OPPOSITION["Tripod"].opposing_link == "rh_ffdistal"
+    assert OPPOSITION["Tripod"].reference_link == "rh_thdistal"
+
+
+def test_gripper_pose_axes_and_vector_round_trip():
+    web = _web(th=_c("rh_thdistal", [0, 0, 0], [1, 0, 0]),
+               ff=_c("rh_ffdistal", [0.04, 0, 0], [-1, 0, 0]))  # fmt: skip
+    opp = two_point_opposition(web, OPPOSITION["Tip Pinch"])
+    # palm frame turned so that it faces (−y_palm) world +z plus some x
+    facing = np.array([0.6, 0.0, 0.8])
+    y_palm = -facing
+    z_palm = np.array([0.0, 1.0, 0.0])
+    palm = np.stack([np.cross(y_palm, z_palm), y_palm, z_palm], axis=1)
+    g = gripper_pose(opp, palm)
+    np.testing.assert_allclose(g.rotation.T @ g.rotation, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(g.closing_axis, [1, 0, 0])
+    np.testing.assert_allclose(g.approach_axis, [0, 0, 1], atol=1e-12)  # facing without x
+    np.testing.assert_allclose(g.position, [0.02, 0, 0])
+    back = GripperPose.from_vector(g.to_vector())
+    np.testing.assert_allclose(back.rotation, g.rotation, atol=1e-12)
+    np.testing.assert_allclose(back.jaws[1], [0.04, 0, 0], atol=1e-12)
+    with pytest.raises(ValueError, match="zero norm"):
+        GripperPose.from_vector([0, 0, 0, 0, 0, 0, 0, 0.04])
+    assert axis_angle_deg([1, 0, 0], [-1, 0, 0]) == 0.0  # a gripper's axis has no sign
+    assert axis_angle_deg([1, 0, 0], [-1, 0, 0], signed=True) == 180.0
+
+
+def _sphere(n: int = 4000, r: float = 0.03) -> np.ndarray:
+    p = np.random.default_rng(0).normal(size=(n, 3))
+    return r * p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def test_jaw_contacts_and_steering():
+    pts = _sphere()
+    rot = np.eye(3)[:, [1, 2, 0]]  # closing along world y
+    g = GripperPose(np.zeros(3), rot, width=0.1)  # wider than the ball: jaws still meet it
+    p1, p2 = jaw_contacts(g, pts)
+    assert p1[1] == pytest.approx(-0.03, abs=2e-4) and p2[1] == pytest.approx(0.03, abs=2e-4)
+    steer = gripper_steering(g, pts, "Tripod")
+    assert [s[0] for s in steer] == ["rh_thdistal", "rh_ffdistal"]
+    assert [s[0] for s in gripper_steering(g, pts, "Power Sphere")] == ["rh_palm", "rh_mfdistal"]
+    assert [s[0] for s in gripper_steering(g, pts)] == ["rh_thdistal", "rh_ffdistal"]
+    off = GripperPose(np.array([0.1, 0.1, 0.0]), rot, width=0.05)
+    with pytest.raises(ValueError, match="closing line passes"):
+        jaw_contacts(off, pts)
+    with pytest.raises(ValueError, match="unknown grasp type"):
+        gripper_steering(g, pts, "Stick")
+
+
+# -- on a real scene: MuJoCo distances ------------------------------------------------------
+
+
+def test_contact_web_on_the_wrap():
+    prox = HandObjectProximity(cylinder_pieces())
+    web = ContactWebBuilder(prox).webs(WRAP_QPOS)[0]
+    # the known wrap touches with every fingertip and the thumb, the palm stays 5 mm+ off
+    assert sorted(web.contacts) == ["ff", "lf", "mf", "rf", "th"]
+    assert {c.link for c in web.contacts.values()} == {f"rh_{f}distal" for f in web.contacts}
+    for c in web.contacts.values():
+        assert np.hypot(*c.point[:2]) == pytest.approx(0.027, abs=5e-4)  # on the cylinder
+        assert np.linalg.norm(c.normal) == pytest.approx(1.0)
+    # the little finger presses on the side: its normal is the inward radial direction
+    lf = web.contacts["lf"]
+    radial = -np.r_[lf.point[:2], 0] / np.hypot(*lf.point[:2])
+    assert axis_angle_deg(lf.normal, radial, signed=True) < 3.0
+    # untyped: thumb against the four fingers; as a palm type it has no palm contact
+    assert infer_spec(web) == OppositionSpec("pad", ("ff", "mf", "rf", "lf"))
+    conv = convert_grasps(np.stack([WRAP_QPOS, WRAP_QPOS]), ["Large Diameter", "Palmar Pinch"],
+                          prox)  # fmt: skip
+    assert not conv[0].ok and conv[0].reason == "no_reference_contact"
+    pinch = conv[1]
+    assert pinch.ok and pinch.opposition.angle_deg == pytest.approx(0.0, abs=1e-9)
+    np.testing.assert_allclose(pinch.opposition.op2, web.contacts["ff"].point)
+    with pytest.raises(ValueError, match="margin"):
+        ContactWebBuilder(HandObjectProximity(cylinder_pieces(), margin=0.004), threshold=0.005)
+
+
+# -- the gripper table ----------------------------------------------------------------------
+
+
+def _row(i: int) -> dict:
+    g = GripperPose(np.array([0.01 * i, 0, 0]), np.eye(3), 0.04, 0.9)
+    return {
+        "grasp_id": f"g{i}",
+        "object_id": "ball",
+        "object_path": "/x/ball.obj",
+        "object_scale": 1.0,
+        "grasp_type": "Tripod",
+        "opposition": "pad",
+        "position": g.position,
+        "rotation": g.quat,
+        "width": g.width,
+        "score": g.score,
+        "op1": g.jaws[0],
+        "op2": g.jaws[1],
+        "angle_deg": 3.0,
+        "centre_offset": 0.002,
+    }
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".json"])
+def test_gripper_table_round_trip(tmp_path, suffix):
+    path = write_gripper_table(tmp_path / f"grippers{suffix}", [_row(0), _row(1)])
+    rows = read_gripper_table(path)
+    assert [tuple(r) for r in rows] == [COLUMNS, COLUMNS]
+    g = gripper_from_row(pick_row(rows, "g1", path))
+    np.testing.assert_allclose(g.position, [0.01, 0, 0])
+    assert g.width == 0.04 and g.score == 0.9
+    assert pick_row(rows, "0", path)["grasp_id"] == "g0"
+    with pytest.raises(ValueError, match="neither a grasp_id"):
+        pick_row(rows, "g7", path)
+
+
+def test_gripper_table_refuses_other_files(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text(json.dumps({"grasps": []}))
+    with pytest.raises(ValueError, match="not a gripper table"):
+        read_gripper_table(bad)
+    with pytest.raises(ValueError, match=r"\.parquet or \.json"):
+        write_gripper_table(tmp_path / "x.csv", [])
+
+
+# -- the training stream's type share --------------------------------------------------------
+
+
+class _Recorder:
+    """Stands in for the processor: returns what the stream asked it to build."""
+
+    retrieval = None
+
+    def prepare_example(self, points, instruction, action, contacts, *, rng, **kwargs):
+        return {"instruction": instruction, "draw": float(rng.random())}
+
+    build_example = prepare_example
+
+    def finish_examples(self, examples):
+        return examples
+
+
+def _stream(share: float, with_types: bool, train: bool = True):
+    from dexter_lm.training.config import DataConfig
+    from dexter_lm.training.data import GraspRecords, ObjectClouds, TrainingStream
+
+    n = 8
+    types = ["Tripod", "Power Sphere", None, "Stick"] * 2 if with_types else None
+    records = GraspRecords(["o"] * n, np.zeros((n, 29)), [[] for _ in range(n)],
+                           [[f"Hold it {i}."] for i in range(n)], "dexter29", types)  # fmt: skip
+    objects = ObjectClouds({"o": np.zeros((4, 3), np.float32)}, {"o": np.zeros(3)})
+    data = DataConfig(grasp_type_prompt=share, rotation_augment="none")
+    return TrainingStream(records, objects, _Recorder(), data, seed=3, train=train)
+
+
+def test_type_share_default_stream_unchanged_and_share_one():
+    plain = [_stream(0.0, with_types=False).example(p) for p in range(16)]
+    typed = [_stream(0.0, with_types=True).example(p) for p in range(16)]
+    assert plain == typed  # share 0 draws nothing more: the same examples for the same seed
+    full = [_stream(1.0, with_types=True).example(p) for p in range(16)]
+    stream = _stream(1.0, with_types=True)
+    for ex in full:
+        row = int(ex["instruction"].split()[2].rstrip("."))
+        want = {0: " Use a Tripod grasp.", 1: " Use a Power Sphere grasp."}.get(row % 4, "")
+        assert ex["instruction"] == f"Hold it {row}.{want}"  # no type, unknown type: none
+    assert [stream.example(p) for p in range(16)] == full  # a pure function of the position
+    half = [_stream(0.5, with_types=True).example(p) for p in range(64)]
+    named = sum("Use a" in ex["instruction"] for ex in half)
+    assert named == 15  # of the 32 typed examples at this seed
+    assert all("Use a" not in _stream(1.0, True, train=False).example(p)["instruction"]
+               for p in range(8))  # fmt: skip
+    from dexter_lm.training.config import DataConfig
+
+    with pytest.raises(ValueError, match="data.grasp_type_prompt"):
+        DataConfig(grasp_type_prompt=1.5)
+
+
+# -- command lines --------------------------------------------------------------------------
+
+
+def _generate_args(tmp_path, **kw) -> argparse.Namespace:
+    from dexter_lm.cli import generate_cmd
+
+    obj = tmp_path / "ball.npy"
+    np.save(obj, _sphere(200))
+    parser = argparse.ArgumentParser()
+    generate_cmd.add_arguments(parser)
+    argv = ["--object", str(obj), "--instruction", "hold it", "--out", str(tmp_path / "g.parquet")]
+    for k, v in kw.items():
+        argv += [f"--{k.replace('_', '-')}", v]
+    return parser.parse_args(argv)
+
+
+def test_generate_checks_type_and_gripper(tmp_path):
+    from dexter_lm.cli import generate_cmd
+
+    with pytest.raises(ValueError, match="--grasp-type: unknown grasp type 'Stick'; known"):
+        generate_cmd.check_arguments(_generate_args(tmp_path, grasp_type="Stick"))
+    with pytest.raises(ValueError, match="--gripper: expected x,y,z,qw,qx,qy,qz,width"):
+        generate_cmd.check_arguments(_generate_args(tmp_path, gripper="0,0,0,1,0,0,0"))
+    with pytest.raises(ValueError, match="not 8 comma-separated numbers"):
+        generate_cmd.check_arguments(_generate_args(tmp_path, gripper="a,b"))
+    args = _generate_args(tmp_path, grasp_type="Tripod", gripper="0,0,0,1,0,0,0,0.05")
+    generate_cmd.check_arguments(args)
+    gripper, gtype = generate_cmd.gripper_arguments(args)
+    assert gtype == "Tripod" and gripper.width == 0.05
+    table = write_gripper_table(tmp_path / "gr.json", [_row(0)])
+    args = _generate_args(tmp_path, gripper_table=str(table), gripper_row="g0")
+    gripper, gtype = generate_cmd.gripper_arguments(args)
+    assert gtype == "Tripod"  # the row's type stands in
+    np.testing.assert_allclose(gripper.jaws[1], [0.02, 0, 0])
+
+
+def test_eval_registers_taxonomy_metrics():
+    from eval.metrics import REGISTRY
+    from eval.report import markdown_summary
+
+    assert REGISTRY["type_fidelity"].kind == REGISTRY["naturalness"].kind == "grasp"
+    base = {"n": 1, "success_rate": 1.0, "reasons": {}}
+    info = {
+        "protocol": "force",
+        "aggregate": dict(base),
+        "per_object": {"o": dict(base)},
+        "per_grasp_type": {"Tripod": {**base, "type_fidelity": 1.0, "naturalness": 0.5}},
+    }
+    text = markdown_summary(info)
+    assert "| grasp type | n | success_rate | type_fidelity | naturalness |" in text
+    assert "| Tripod | 1 | 1.000 | 1.000 | 0.500 |" in text
