@@ -105,6 +105,21 @@ def _take(pred: GraspPrediction, index) -> GraspPrediction:
     )
 
 
+def retrieved_examples(
+    processor: DexterProcessor, obj: GraspObject, n: int, seed: int, grasp_type: str | None
+) -> list[list[int]] | None:
+    """For a model with retrieval in context: ``n`` grasps of the training object nearest in
+    shape to ``obj`` (of ``grasp_type`` where it has one), drawn with ``seed``, as token ids;
+    None for a model without it."""
+    index = processor.retrieval
+    if index is None:
+        return None
+    centred = obj.points - processor.object_centre(obj.points)
+    k = index.nearest(centred)
+    rng = np.random.default_rng([seed, 0x7E7])
+    return [processor.example_ids(*index.draw(k, rng, grasp_type)) for _ in range(n)]
+
+
 def generate_grasps(
     model: DexterForGraspGeneration,
     processor: DexterProcessor,
@@ -135,6 +150,7 @@ def generate_grasps(
         raise ValueError("candidates: ranking needs the object's convex pieces (a mesh): it "
                          "scores the settled contacts on the exact geometry")  # fmt: skip
     t0 = time.perf_counter()
+    examples = retrieved_examples(processor, obj, o.num_samples * C, o.seed, grasp_type)
     raw = predict_grasps(
         model,
         processor,
@@ -150,6 +166,7 @@ def generate_grasps(
         num_threads=o.num_threads,
         normals=obj.normals,
         action_temperature=o.action_temperature,
+        examples=examples,
     )
     seconds = {"sample": time.perf_counter() - t0}
     if not o.refine or len(raw.grasps) == 0:

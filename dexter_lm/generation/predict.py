@@ -124,6 +124,7 @@ def predict_grasps(
     num_threads: int | None = None,
     normals: Any = None,
     action_temperature: float | None = None,
+    examples: Sequence[Sequence[int]] | None = None,
 ) -> GraspPrediction:
     """Sample ``num_samples`` grasps for one object cloud ``points`` (P, 3) in the object frame.
 
@@ -135,27 +136,29 @@ def predict_grasps(
     normals, for a model that reads them (estimated from the cloud when not given).
     ``action_temperature``: the temperature of the action bins alone (None: ``temperature``;
     0: the most likely bin), so that contacts can be sampled for variety while the pose that
-    realises them is decoded precisely.
+    realises them is decoded precisely. ``examples``: for a model with retrieval in context,
+    one retrieved grasp's token ids per sample (:meth:`DexterProcessor.example_ids`); each
+    sample is then prompted with its own.
     """
     threads = auto_threads(model) if num_threads is None else num_threads
+    kwargs = dict(
+        batch_size=batch_size, constrained=constrained, max_new_tokens=max_new_tokens,
+        max_contacts=max_contacts, normals=normals, action_temperature=action_temperature,
+    )  # fmt: skip
     with torch_threads(threads), torch.inference_mode():
-        return _sample(
-            model,
-            processor,
-            points,
-            instruction,
-            contacts,
-            num_samples,
-            temperature,
-            top_p,
-            batch_size=batch_size,
-            constrained=constrained,
-            seed=seed,
-            max_new_tokens=max_new_tokens,
-            max_contacts=max_contacts,
-            normals=normals,
-            action_temperature=action_temperature,
-        )
+        if examples is None:
+            return _sample(model, processor, points, instruction, contacts, num_samples,
+                           temperature, top_p, seed=seed, **kwargs)  # fmt: skip
+        if len(examples) != num_samples:
+            raise ValueError(f"examples: {len(examples)} for {num_samples} samples")
+        parts = [
+            _sample(model, processor, points, instruction, contacts, 1, temperature, top_p,
+                    seed=None if seed is None else int(np.random.SeedSequence([seed, j])
+                                                       .generate_state(1)[0]),
+                    example=list(ex), **kwargs)
+            for j, ex in enumerate(examples)
+        ]  # fmt: skip
+        return _concat(parts)
 
 
 def _sample(
@@ -175,6 +178,7 @@ def _sample(
     max_contacts: int | None,
     normals: Any = None,
     action_temperature: float | None = None,
+    example: list[int] | None = None,
 ) -> GraspPrediction:
     if num_samples < 1:
         raise ValueError(f"num_samples: must be >= 1, got {num_samples}")
@@ -197,7 +201,7 @@ def _sample(
     gen = torch.Generator(device="cpu")
     gen.manual_seed(int(rng.integers(2**31)))
     pts, centre = processor.prepare_points(points, rng, normals=normals)
-    prompt = processor.prompt_ids(instruction)
+    prompt = processor.prompt_ids(instruction, example)
     schedule = steering_schedule(processor, steer, centre) if steer else []
     head = schedule[: schedule.index(FREE)] if FREE in schedule else list(schedule)
     ids = torch.tensor([prompt + head], dtype=torch.long, device=device)
@@ -263,6 +267,19 @@ def _sample(
         sampled = torch.stack(steps, 1).tolist() if steps else [[] for _ in range(b)]
         all_ids += [list(head) + row + tail for row in sampled]
     return _decode(processor, all_ids, centre)
+
+
+def _concat(parts: list[GraspPrediction]) -> GraspPrediction:
+    """Predictions of one object (same centre), one after another."""
+    stats = {k: sum(p.stats[k] for p in parts) for k in ("sampled", "parsed", "failed_to_parse")}
+    return GraspPrediction(
+        grasps=Grasp(np.concatenate([p.grasps.qpos for p in parts])),
+        actions=np.concatenate([p.actions for p in parts]),
+        contacts=[c for p in parts for c in p.contacts],
+        token_ids=[t for p in parts for t in p.token_ids],
+        centre=parts[0].centre,
+        stats=stats,
+    )
 
 
 def _sample_rows(scores: torch.Tensor, temp: torch.Tensor, top_p_warp, gen) -> torch.Tensor:

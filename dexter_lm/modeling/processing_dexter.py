@@ -28,6 +28,7 @@ import torch
 
 from dexter_lm.geometry.normals import estimate_normals
 from dexter_lm.io.atomic import atomic_write_json
+from dexter_lm.retrieval import RetrievalIndex
 from dexter_lm.tokenizer.anchored import AnchoredEncoding
 from dexter_lm.tokenizer.grasp_tokenizer import Contact, DecodedGrasp, GraspTokenizer
 from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
@@ -78,6 +79,7 @@ class DexterProcessor:
         spec: TokenizerSpec | None = None,
         with_contacts: bool = True,
         point_features: str = "xyz",
+        retrieval: RetrievalIndex | None = None,
     ) -> None:
         if int(num_points) < 1:
             raise ValueError(f"num_points: must be >= 1, got {num_points}")
@@ -98,6 +100,9 @@ class DexterProcessor:
             raise ValueError(f"point_features: expected one of {POINT_FEATURES}, got "
                              f"{point_features!r}")  # fmt: skip
         self.point_features = point_features
+        # retrieval in context: each prompt shows a grasp of the training object nearest in
+        # shape (dexter_lm.retrieval), written in the answer's token format
+        self.retrieval = retrieval
         # the tokens' layout, and the layout grasps come in and go out in (the same, unless
         # the tokens are anchored: then they decode into the layout they are anchored from)
         self.layout = grasp_tokenizer.layout
@@ -209,15 +214,33 @@ class DexterProcessor:
 
     # -- text ---------------------------------------------------------------------------------
 
-    def prompt_ids(self, instruction: str) -> list[int]:
-        """ChatML prompt ids with the single <|vision_pad|> expanded to num_visual_tokens."""
+    def prompt_ids(self, instruction: str, example: list[int] | None = None) -> list[int]:
+        """ChatML prompt ids with the single <|vision_pad|> expanded to num_visual_tokens;
+        ``example`` (a retrieved grasp's token ids, :meth:`example_ids`) goes at the end of
+        the user's turn."""
         text = build_prompt(instruction, self.spec)
         ids = self.tokenizer.encode(text, add_special_tokens=False)
         at = [i for i, t in enumerate(ids) if t == self.vision_pad_id]
         if len(at) != 1:
             raise ValueError(f"prompt: expected one <|vision_pad|>, found {len(at)}")
         k = at[0]
-        return ids[:k] + [self.vision_pad_id] * self.num_visual_tokens + ids[k + 1 :]
+        ids = ids[:k] + [self.vision_pad_id] * self.num_visual_tokens + ids[k + 1 :]
+        if example:
+            ends = [i for i, t in enumerate(ids) if t == self.ids.im_end]
+            if len(ends) < 2:
+                raise ValueError("prompt: no user turn to put the retrieved example in")
+            ids = ids[: ends[1]] + list(example) + ids[ends[1] :]
+        return ids
+
+    def example_ids(self, action: np.ndarray, contacts: Sequence[Contact] | None) -> list[int]:
+        """A retrieved grasp (centred action in the data layout, centred contacts) as token ids
+        in the answer's format (anchored like an answer, for an anchored model)."""
+        if self.anchored is not None:
+            action = self.anchored.encode(np.asarray(action)[None], [contacts or []])[0]
+        tokens = self.grasp_tokenizer.encode(
+            action, contacts if self.with_contacts else None, clip=True
+        )
+        return self.grasp_token_ids(tokens)
 
     def grasp_token_ids(self, tokens: Sequence[str]) -> list[int]:
         return [self._id(t) for t in tokens]
@@ -246,16 +269,32 @@ class DexterProcessor:
     def finish_examples(self, prepared: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         """:meth:`prepare_example` outputs → training examples (input ids, labels, points,
         centre); an anchored processor anchors the whole batch's actions at once."""
+        n = len(prepared)
         actions = [e["action"] for e in prepared]
         contacts = [e["contacts"] for e in prepared]
+        examples = [e.get("example") for e in prepared]
+        with_example = [i for i, x in enumerate(examples) if x is not None]
+        ex_actions = [examples[i][0] for i in with_example]
+        ex_contacts = [list(examples[i][1]) if self.with_contacts else [] for i in with_example]
         if self.anchored is not None and prepared:
-            actions = list(self.anchored.encode(np.stack(actions), [c or [] for c in contacts]))
+            both = self.anchored.encode(
+                np.stack(actions + ex_actions), [c or [] for c in contacts] + ex_contacts
+            )
+            actions, ex_actions = list(both[:n]), list(both[n:])
+        example_of = dict(zip(with_example, zip(ex_actions, ex_contacts)))
         out = []
-        for e, a, cs in zip(prepared, actions, contacts):
+        for i, (e, a, cs) in enumerate(zip(prepared, actions, contacts)):
+            shown = None
+            if i in example_of:
+                ea, ec = example_of[i]
+                tokens = self.grasp_tokenizer.encode(ea, ec if self.with_contacts else None,
+                                                     clip=True)  # fmt: skip
+                shown = self.grasp_token_ids(tokens)
+            prompt = self.prompt_ids(e["instruction"], shown)
             answer = self.answer_ids(a, cs, clip=True, anchored=self.anchored is not None)
             out.append({
-                "input_ids": e["prompt"] + answer,
-                "labels": [IGNORE_INDEX] * len(e["prompt"]) + answer,
+                "input_ids": prompt + answer,
+                "labels": [IGNORE_INDEX] * len(prompt) + answer,
                 "points": e["points"],
                 "centre": e["centre"],
             })  # fmt: skip
@@ -274,6 +313,7 @@ class DexterProcessor:
         position_dropout: float = 0.0,
         rotation: np.ndarray | None = None,
         normals: Any = None,
+        example: tuple[np.ndarray, Sequence[Contact]] | None = None,
     ) -> dict[str, Any]:
         """One training example; ``action`` (data layout) and ``contacts`` in the object frame.
 
@@ -304,8 +344,11 @@ class DexterProcessor:
             pts = turned.reshape(len(pts), -1).astype(np.float32)
             a = rotate_pose(a, rot)
             cs = None if cs is None else rotate_contacts(cs, rot)
+            if example is not None:
+                example = (rotate_pose(example[0], rot), rotate_contacts(example[1], rot))
         return {
-            "prompt": self.prompt_ids(instruction),
+            "instruction": instruction,
+            "example": example,
             "action": a,
             "contacts": cs,
             "points": pts,
@@ -367,6 +410,7 @@ class DexterProcessor:
             "centre": "mean",
             "with_contacts": self.with_contacts,
             "point_features": self.point_features,
+            "retrieval": self.retrieval is not None,
             "spec_version": self.spec.version,
         }
 
@@ -375,6 +419,8 @@ class DexterProcessor:
         d.mkdir(parents=True, exist_ok=True)
         self.tokenizer.save_pretrained(str(d))
         self.grasp_tokenizer.save_pretrained(d)
+        if self.retrieval is not None:
+            self.retrieval.save(d)
         atomic_write_json(d / CONFIG_NAME, self.to_dict())
         return d
 
@@ -402,6 +448,7 @@ class DexterProcessor:
             spec=spec,
             with_contacts=bool(cfg.get("with_contacts", True)),
             point_features=str(cfg.get("point_features", "xyz")),
+            retrieval=RetrievalIndex.load(d) if cfg.get("retrieval") else None,
         )
 
 

@@ -9,6 +9,7 @@ from dexter_lm.hand.templates import TEMPLATES
 from dexter_lm.modeling.configuration_dexter import DexterConfig
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
 from dexter_lm.modeling.processing_dexter import DexterProcessor, fit_grasp_tokenizer
+from dexter_lm.retrieval import RetrievalIndex
 from dexter_lm.tokenizer.grasp_tokenizer import GraspTokenizer
 from dexter_lm.tokenizer.spec import TokenizerSpec, load_spec
 from dexter_lm.tokenizer.text_tokenizer import (
@@ -43,7 +44,20 @@ def build_processor(
         spec=spec,
         with_contacts=data_cfg.with_contacts,
         point_features="xyz_normal" if model_cfg.point_normals else "xyz",
+        retrieval=build_index(records, objects) if model_cfg.retrieval else None,
     )
+
+
+def build_index(records: GraspRecords, objects: ObjectClouds) -> RetrievalIndex:
+    """The retrieval index of a run: its training split's objects and grasps."""
+    if records.grasp_types is None:
+        types = [None] * len(records)
+    else:
+        types = records.grasp_types
+    return RetrievalIndex.build(
+        records.object_ids, records.actions, records.contacts, types,
+        {o: objects.points[o] for o in set(records.object_ids)}, objects.centres,
+    )  # fmt: skip
 
 
 # rotations drawn per training row when fitting the statistics of an augmented run

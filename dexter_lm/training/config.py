@@ -54,6 +54,8 @@ class ModelConfig:
     action_layout: str = "dexter29"
     # the point encoder reads each point's unit surface normal beside its position
     point_normals: bool = False
+    # retrieval in context: the prompt shows a grasp of the training object nearest in shape
+    retrieval: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -248,9 +250,7 @@ class TrainConfig:
             self.keep_checkpoints >= 0, "train.keep_checkpoints", self.keep_checkpoints, ">= 0"
         )
         _require(self.num_threads >= 0, "train.num_threads", self.num_threads, "must be >= 0")
-        _require(
-            self.bin_label_sigma >= 0, "train.bin_label_sigma", self.bin_label_sigma, ">= 0"
-        )
+        _require(self.bin_label_sigma >= 0, "train.bin_label_sigma", self.bin_label_sigma, ">= 0")
 
 
 @dataclass

@@ -162,6 +162,11 @@ class TrainingStream:
         contacts = r.contacts[i] if self.data.with_contacts else None
         kind = self.data.rotation_augment if self.train else "none"
         rotation = random_rotation(rng, kind)
+        example = None
+        index = self.processor.retrieval
+        if index is not None:  # a grasp of the nearest other training object, same type if any
+            gtype = r.grasp_types[i] if r.grasp_types is not None else None
+            example = index.draw(index.neighbour(oid), rng, gtype)
         return self.processor.prepare_example(
             self.objects.points[oid],
             instruction,
@@ -173,6 +178,7 @@ class TrainingStream:
             position_dropout=self.data.position_dropout if self.train else 0.0,
             rotation=rotation,
             normals=self.objects.normals.get(oid),
+            example=example,
         )
 
     def batch_positions(
