@@ -189,6 +189,8 @@ def load_results(out_dir: str | Path, protocol: str) -> dict[str, dict]:
             rec = json.loads(line)
         except json.JSONDecodeError:
             continue  # a line cut short by a kill: that grasp is judged again
+        if not isinstance(rec, dict) or not isinstance(rec.get("grasp_id"), str):
+            continue  # a damaged line is not a verdict: that grasp is judged again
         done[rec["grasp_id"]] = rec
     return done
 

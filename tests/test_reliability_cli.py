@@ -21,10 +21,14 @@ import pytest
 import trimesh
 from eval_fixtures import WRAP_QPOS, away_qpos, cylinder_pieces
 
+import dexter_lm.cli.inspect_cmd as inspect_cmd
+from data_prep.objects.convex import FACES_ON_HULL_BUDGET, faces_on_hull
 from dexter_lm.cli import checks, main
 from dexter_lm.geometry.convex_obj import save_convex_pieces
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
+from dexter_lm.io import atomic
+from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = REPO / "dexter_lm" / "default_model"
@@ -193,8 +197,6 @@ def test_huge_meshes_are_checked_in_bounded_time_and_memory():
     """faces_on_hull (does an OBJ hold convex pieces?) multiplied every face by every hull
     facet at once: about 800 GiB for a 300k-face mesh. Now it works in blocks, and a piece
     too large to test is sent to the decomposition instead."""
-    from data_prep.objects.convex import FACES_ON_HULL_BUDGET, faces_on_hull
-
     small = trimesh.creation.icosphere(subdivisions=4)  # exact test, several blocks
     assert faces_on_hull(np.asarray(small.vertices), np.asarray(small.faces))
     cup = trimesh.creation.annulus(r_min=0.5, r_max=1.0, height=1.0)
@@ -383,8 +385,6 @@ def test_malformed_recipes_are_named(tmp_path, capsys):
 
 
 def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path, capsys):
-    import dexter_lm.cli.inspect_cmd as inspect_cmd
-
     def broken(args):
         return {}["missing"]
 
@@ -395,8 +395,6 @@ def test_a_bug_keeps_its_traceback(monkeypatch, tmp_path, capsys):
 
 
 def test_environment_failures_are_messages(monkeypatch, tmp_path, capsys):
-    import dexter_lm.cli.inspect_cmd as inspect_cmd
-
     for exc, message in (
         (PermissionError(errno.EACCES, "Permission denied", "/data/x"), "/data/x: Permission"),
         (MemoryError(), "out of memory"),
@@ -416,8 +414,6 @@ def test_environment_failures_are_messages(monkeypatch, tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def default_model():
-    from dexter_lm.modeling import DexterForGraspGeneration, DexterProcessor
-
     return (
         DexterForGraspGeneration.from_pretrained(DEFAULT_MODEL).eval(),
         DexterProcessor.from_pretrained(DEFAULT_MODEL),
@@ -488,8 +484,6 @@ def test_generate_handles_a_mesh_far_from_its_origin(tmp_path, capsys):
 
 def test_outputs_get_ordinary_permissions(cylinder, tmp_path):
     """Atomic writes go through a private temporary; the file they leave is not private."""
-    from dexter_lm.io import atomic
-
     _, table = cylinder
     write_grasp_table(tmp_path / "t.parquet", read_grasp_table(table))
     assert (tmp_path / "t.parquet").stat().st_mode & 0o777 == 0o666 & ~atomic._UMASK

@@ -3,6 +3,9 @@ grasp far past its joint limits is refused instead of being judged as the clampe
 
 from __future__ import annotations
 
+import json
+
+import mujoco
 import numpy as np
 import pytest
 from eval_fixtures import WRAP_QPOS, away_qpos, cylinder_pieces
@@ -10,7 +13,7 @@ from eval_fixtures import WRAP_QPOS, away_qpos, cylinder_pieces
 from dexter_lm.geometry.convex_obj import load_convex_pieces, save_convex_pieces
 from eval.judge import EvalItem, judge_grasp
 from eval.protocols import ProtocolConfig
-from eval.runner import evaluate_items
+from eval.runner import evaluate_items, load_results, results_path
 from eval.scene import GraspScene, SimOptions
 
 OFFSETS = (0.0, 1.0, 10.0)  # metres, along (1, 1, 1)
@@ -87,8 +90,6 @@ def test_a_rotation_about_a_far_origin_is_not_a_translation():
     scene = GraspScene(pieces, SimOptions(visual_meshes=False))
     scene.reset(WRAP_QPOS)
     d, body = scene.data, scene.object_body
-    import mujoco
-
     angle = np.radians(3.0)
     axis = np.array([1.0, -1.0, 0.0]) / np.sqrt(2)  # square to the arm from the mesh origin
     quat = np.array([np.cos(angle / 2), *(np.sin(angle / 2) * axis)])
@@ -157,3 +158,24 @@ def test_joints_far_past_their_limits_are_refused_and_near_ones_reported():
     assert rec["joint_limit_excess"] == pytest.approx(0.1, abs=1e-3)
     ok = judge_grasp(scene, EvalItem("ok", "cyl", "", 1.0, WRAP_QPOS), cfg, metrics=())
     assert "joint_limit_excess" not in ok and ok["success"]
+
+
+def test_a_damaged_resume_log_is_judged_again(tmp_path):
+    """Lines of results_<protocol>.jsonl that are not verdicts (cut short, rotted into other
+    JSON) are skipped: those grasps are judged again, nothing breaks the resume."""
+    path = results_path(tmp_path, "force")
+    good = {"grasp_id": "a", "success": True, "input_key": "k"}
+    path.write_text(
+        "\n".join(
+            [
+                json.dumps(good),
+                "[1, 2]",
+                '{"grasp_id": 7}',
+                '"text"',
+                '{"success": false}',
+                '{"grasp_id": "b", "succ',
+            ]
+        )
+        + "\n"
+    )
+    assert load_results(tmp_path, "force") == {"a": good}

@@ -3,6 +3,8 @@ named, a run is never resumed on another dataset, and the RNG state round-trips 
 
 from __future__ import annotations
 
+import errno
+import os
 import pickle
 import random
 import shutil
@@ -27,8 +29,6 @@ class _Payload:
         self.marker = marker
 
     def __reduce__(self):
-        import os
-
         return (os.system, (f"touch {self.marker}",))
 
 
@@ -133,8 +133,6 @@ def test_rng_state_is_plain_data_and_round_trips(tmp_path):
 def test_a_failed_checkpoint_save_leaves_nothing_half_written(tmp_path, data_dir, monkeypatch):
     """A full disk while saving: the error names the file, the previous checkpoint stays and
     no temporary checkpoint folder or file is left."""
-    import errno
-
     cfg = tiny_run_config(train__steps=4, train__save_every=2)
     run = tmp_path / "run"
     train(cfg, data_dir, run, progress=False, stop_after=2)

@@ -18,12 +18,22 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+import trimesh
 from eval_fixtures import WRAP_QPOS, away_qpos, cylinder_pieces
 
+from data_prep.objects.store import ObjectRecord, ObjectStore
+from dexter_lm.cli.errors import user_message
 from dexter_lm.geometry.convex_obj import save_convex_pieces
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.table import GraspTable, write_grasp_table
-from dexter_lm.parallel import TaskError, TaskFailed, describe_exit, run_tasks
+from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
+from dexter_lm.parallel import (
+    TaskError,
+    TaskFailed,
+    WorkerLost,
+    describe_exit,
+    raise_lost,
+    run_tasks,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "MUJOCO_GL": "egl"}
@@ -88,9 +98,6 @@ def test_pool_raises_what_the_task_raised_and_leaves_no_worker():
 
 
 def test_a_task_lost_for_good_is_a_message_not_a_bug():
-    from dexter_lm.cli.errors import user_message
-    from dexter_lm.parallel import WorkerLost, raise_lost
-
     failed = TaskFailed("worker_lost", "worker process 7 died (killed by SIGKILL)", 2)
     assert raise_lost("result", "chunk 1") == "result"
     with pytest.raises(WorkerLost) as err:
@@ -160,11 +167,6 @@ def test_killed_eval_worker_is_replaced_and_the_run_completes(tmp_path):
 
 
 def test_killed_synth_worker_is_replaced_and_the_run_completes(tmp_path):
-    import trimesh
-
-    from data_prep.objects.store import ObjectRecord, ObjectStore
-    from dexter_lm.grasp.table import read_grasp_table
-
     mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=24)
     pts, faces = trimesh.sample.sample_surface(mesh, 2000, seed=0)
     store = ObjectStore(tmp_path / "objs")
