@@ -1,83 +1,149 @@
-"""The whole system at tiny scale, as a user runs it: recipe → train → demo (report)."""
+"""The whole system at tiny scale, as a user runs it: recipe → train → demo → results.
+
+Each stage is one module-scoped fixture (it runs once, the next stage builds on it) and one
+test of its own, so a failure names the stage that broke: a stage that fails makes its own test
+fail and every later stage's test error in setup, naming the fixture.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
+import trimesh
 
+from data_prep.dataset import load_grasp_dataset
 from dexter_lm.cli import main
+from dexter_lm.cli.experiments import hidden_point_removal, partial_noisy_cloud, retrieval
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.refinement import GraspRefiner
 
 REPO = Path(__file__).resolve().parents[1]
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+# what the seeded tiny run yields (configs/data_tiny.yaml, configs/tiny.yaml, seed 0)
+SYNTH_VALIDATED = 7
+# method → force-protocol success of the demo's 8 grasps: a model trained for six steps places
+# no grasp that holds, refined or not
+DEMO_SUCCESS = {"model": 0.0, "model + refine": 0.0, "model + refine + rank": 0.0}
+RESULTS_METHODS = {
+    "model", "model + refine", "model + refine + rank", "w/o ER", "w/o ER + refine",
+    "w/o ER + refine + rank", "retrieval", "retrieval + rank", "retrieval + refine",
+    "retrieval + refine + rank", "dataset",
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory, one_torch_thread) -> Path:
+    """Stage 1: the tiny data recipe (objects, synthesis, dataset build)."""
+    out = tmp_path_factory.mktemp("e2e") / "data"
+    recipe = str(REPO / "configs" / "data_tiny.yaml")
+    assert main(["prep", "recipe", recipe, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(data, tmp_path_factory) -> Path:
+    """Stage 2: a tiny model trained on that dataset."""
+    out = tmp_path_factory.mktemp("e2e") / "run"
+    tiny = str(REPO / "configs" / "tiny.yaml")
+    assert main(["train", "--config", tiny, "--data", str(data / "dataset"),
+                 "--output-dir", str(out), "--no-progress"]) == 0  # fmt: skip
+    return out
+
+
+@pytest.fixture(scope="module")
+def demo(run, tmp_path_factory) -> tuple[Path, str]:
+    """Stage 3: the demo with that model (its report folder and what it printed)."""
+    out = tmp_path_factory.mktemp("e2e") / "demo"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        rc = main(["demo", "--model", str(run), "--out", str(out), "--objects", "1",
+                   "--samples", "2", "--render", "1", "--workers", "1",
+                   "--candidates", "2"])  # fmt: skip
+    assert rc == 0
+    return out, printed.getvalue()
+
+
+@pytest.fixture(scope="module")
+def results(data, run, tmp_path_factory) -> tuple[Path, str]:
+    """Stage 4: the results tables, the model standing in for its own w/o-ER ablation (the
+    folder, and its progress bar's output)."""
+    out = tmp_path_factory.mktemp("e2e") / "results"
+    progress = io.StringIO()
+    with contextlib.redirect_stderr(progress):
+        rc = main(["results", "--data", str(data / "dataset"), "--model", str(run), "--woer",
+                   str(run), "--out", str(out), "--per-split", "2", "--gravity-per-split", "1",
+                   "--steer-rows", "1", "--robust-rows", "1", "--workers", "1",
+                   "--candidates", "2"])  # fmt: skip
+    assert rc == 0
+    return out, progress.getvalue()
 
 
 @pytest.mark.slow
-def test_recipe_train_demo(tmp_path, capsys):
-    data = tmp_path / "data"
-    assert (
-        main(["prep", "recipe", str(REPO / "configs" / "data_tiny.yaml"), "--out", str(data)]) == 0
-    )
+def test_recipe_builds_a_dataset_of_grasps_that_passed_the_simulator(data):
     info = json.loads((data / "dataset" / "meta" / "info.json").read_text())
     assert info["layout"] == "dexter29"
     synth = json.loads((data / "synth" / "synth_report.json").read_text())
-    assert synth["validated"] >= 1, synth  # the engine kept grasps that passed the sim test
-    run = tmp_path / "run"
-    tiny = str(REPO / "configs" / "tiny.yaml")
-    assert main(["train", "--config", tiny, "--data", str(data / "dataset"),
-                 "--output-dir", str(run), "--no-progress"]) == 0  # fmt: skip
+    assert synth["validated"] == SYNTH_VALIDATED, synth
+    assert info["num_grasps"] == synth["validated"]
+
+
+@pytest.mark.slow
+def test_training_writes_a_checkpoint_and_finite_losses(run):
     log = [json.loads(line) for line in (run / "train_log.jsonl").read_text().splitlines()]
-    assert all(torch.isfinite(torch.tensor(r["loss"])) for r in log if "loss" in r)
-    capsys.readouterr()
-    out = tmp_path / "demo"
-    assert main(["demo", "--model", str(run), "--out", str(out), "--objects", "1",
-                 "--samples", "2", "--render", "1", "--workers", "1",
-                 "--candidates", "2"]) == 0  # fmt: skip
-    printed = capsys.readouterr().out
-    assert "report:" in printed
+    losses = [r["loss"] for r in log if "loss" in r]
+    assert len(losses) == 6 and all(np.isfinite(losses))  # configs/tiny.yaml: 6 steps
+    assert (run / "checkpoints" / "last" / "pretrained_model" / "config.json").is_file()
+
+
+@pytest.mark.slow
+def test_demo_judges_every_grasp_and_writes_its_report(demo):
+    out, printed = demo
+    assert f"report: {(out / 'report.md').resolve()}" in printed
     report = (out / "report.md").read_text()
     # 4 prompts × 2 grasps × 2 candidates sampled, every one counted
     assert "| success |" in report and "parse rate: 16/16" in report
-    demo = json.loads((out / "demo_info.json").read_text())
-    assert demo["aggregate"]["n"] == 8 and 0.0 <= demo["aggregate"]["success_rate"] <= 1.0
+    info = json.loads((out / "demo_info.json").read_text())
     methods = {"model", "model + refine", "model + refine + rank"}
-    assert set(demo["methods"]) == methods
+    assert set(info["methods"]) == methods
+    assert {m: a["success_rate"] for m, a in info["methods"].items()} == DEMO_SUCCESS
     assert all(f"| {m} | 8 |" in report for m in methods)
-    assert {s["method"] for s in demo["steering"]} == methods
-    for sub in ("eval", "eval_refine", "eval_raw"):  # ranked, one refined sample, raw
-        eval_info = json.loads((out / sub / "eval_info.json").read_text())
-        assert len(eval_info["grasps"]) == 8
+    assert {s["method"] for s in info["steering"]} == methods
+    for sub, method in (("eval", "model + refine + rank"), ("eval_refine", "model + refine"),
+                        ("eval_raw", "model")):  # fmt: skip
+        verdicts = json.loads((out / sub / "eval_info.json").read_text())["grasps"]
+        assert len(verdicts) == 8
+        # the report's rate is the share of the verdicts that held
+        assert sum(v["success"] for v in verdicts) / 8 == info["methods"][method]["success_rate"]
 
-    res = tmp_path / "results"
-    assert main(["results", "--data", str(data / "dataset"), "--model", str(run), "--woer",
-                 str(run), "--out", str(res), "--per-split", "2", "--gravity-per-split", "1",
-                 "--steer-rows", "1", "--robust-rows", "1", "--workers", "1",
-                 "--candidates", "2"]) == 0  # fmt: skip
-    results = json.loads((res / "results.json").read_text())
-    for split in results["methods"].values():
-        assert set(split) == {"model", "w/o ER", "retrieval", "dataset", "model + refine",
-                              "w/o ER + refine", "model + refine + rank",
-                              "w/o ER + refine + rank", "retrieval + rank",
-                              "retrieval + refine", "retrieval + refine + rank"}  # fmt: skip
+
+@pytest.mark.slow
+def test_results_tables_cover_every_method(results):
+    results, progress = results
+    res = json.loads((results / "results.json").read_text())
+    for split in res["methods"].values():
+        assert set(split) == RESULTS_METHODS
         assert split["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)  # its own reference
         # a parse rate counts every sampled sequence, the unranked candidates included
         assert split["model + refine + rank"]["parse_rate"] == 1.0
-    assert "steer_0" in results["steering"] and "partial_noisy" in results["robustness"]
-    assert "steer_1+refine" in results["steering"] and "full+refine" in results["robustness"]
-    assert "**Steering**" in (res / "results.md").read_text()
+    assert "steer_0" in res["steering"] and "partial_noisy" in res["robustness"]
+    assert "steer_1+refine" in res["steering"] and "full+refine" in res["robustness"]
+    assert "**Steering**" in (results / "results.md").read_text()
+    # the progress bar planned exactly the steps that ran: it ends at its total
+    done = re.findall(r"results: 100%.*?\| (\d+)/(\d+)", progress)
+    assert done and done[-1][0] == done[-1][1], progress[-300:]
 
-    # refined retrieval settles the very grasps plain retrieval draws, on the row's object
-    from data_prep.dataset import load_grasp_dataset
-    from dexter_lm.cli.experiments import retrieval
-    from dexter_lm.geometry.convex_obj import load_convex_pieces
-    from dexter_lm.hand.contact import HandObjectProximity
-    from dexter_lm.refinement import GraspRefiner
 
+@pytest.mark.slow
+def test_refined_retrieval_settles_the_drawn_grasps_on_the_rows_object(data):
     splits, objects = load_grasp_dataset(data / "dataset")
     rows = [splits["unseen_obj"][i] for i in range(2)]
     raw = retrieval(rows, splits["train"], objects, seed=0)
@@ -92,11 +158,6 @@ def test_recipe_train_demo(tmp_path, capsys):
 
 
 def test_partial_clouds_see_part_of_the_object():
-    import numpy as np
-    import trimesh
-
-    from dexter_lm.cli.experiments import hidden_point_removal, partial_noisy_cloud
-
     sphere = trimesh.creation.icosphere(radius=0.04)
     pts = np.asarray(trimesh.sample.sample_surface(sphere, 4000, seed=0)[0])
     seen = hidden_point_removal(pts, np.array([0.5, 0.0, 0.0]))
@@ -116,4 +177,7 @@ def test_demo_ranking_without_refinement_says_so(tmp_path, capsys):
 
 def test_demo_with_a_wrong_model_dir_says_so(tmp_path, capsys):
     assert main(["demo", "--model", str(tmp_path / "nowhere"), "--out", str(tmp_path / "d")]) == 2
+    assert "--model:" in (err := capsys.readouterr().err) and "does not exist" in err
+    (tmp_path / "empty").mkdir()
+    assert main(["demo", "--model", str(tmp_path / "empty"), "--out", str(tmp_path / "d")]) == 2
     assert "no DextER model" in capsys.readouterr().err
