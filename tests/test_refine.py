@@ -370,3 +370,16 @@ def test_refine_prediction_polishes_unsteered_grasps_only(refiner, cloud, pieces
     done = polish_prediction(later, HandObjectProximity(pieces), refiner)
     assert np.allclose(done.grasps.qpos, free.grasps.qpos)
     assert done.stats["refine"]["polished"] == free.stats["refine"]["polished"]
+
+
+def test_ranking_score_does_not_depend_on_the_mesh_origin(pieces, proximity):
+    from dexter_lm.grasp.quality import grasp_scores
+
+    here = grasp_scores(WRAP_QPOS[None], proximity)[0]
+    assert here > 0.004  # the known wrap is force closure
+    offset = np.array([1.0, -2.0, 0.5])
+    moved_pieces = [(v + offset, f) for v, f in pieces]
+    q = WRAP_QPOS.copy()
+    q[:3] += offset
+    there = grasp_scores(q[None], HandObjectProximity(moved_pieces))[0]
+    assert there == pytest.approx(here, rel=1e-3)

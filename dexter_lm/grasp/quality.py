@@ -85,9 +85,12 @@ def grasp_scores(
     reject grasps that hold: the squeeze that holds a grasp is a few millimetres deep.
     """
     res = proximity.query(np.atleast_2d(qpos))
+    # torques about the object's centre of mass, as the evaluator's Q1: about the mesh origin
+    # the score would depend on where the mesh file puts it
+    centre = getattr(proximity, "centre", np.zeros(3))
     scores = np.empty(len(res.distance))
     for i, dist in enumerate(res.distance):
         near = dist <= Q1_CONTACT_DISTANCE
-        scores[i] = q1_metric(res.object_point[i][near], res.normal[i][near])
+        scores[i] = q1_metric(res.object_point[i][near] - centre, res.normal[i][near])
     too_deep = (res.max_penetration > max_penetration) | (res.self_penetration > max_penetration)
     return scores - too_deep

@@ -11,9 +11,11 @@ and the evaluator's penetration pre-check agree with the physics by construction
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import mujoco
 import numpy as np
+import trimesh
 
 from dexter_lm.grasp.grasp import POSE_DIM, check_array
 from dexter_lm.hand.mjcf import HandModelOptions, hand_xml_path
@@ -86,6 +88,7 @@ class HandObjectProximity:
         margin: float = 0.02,
         options: HandModelOptions = HandModelOptions(visual_meshes=False),
     ) -> None:
+        self._pieces = [(np.asarray(v, np.float64), np.asarray(f)) for v, f in pieces]
         spec = mujoco.MjSpec.from_file(str(hand_xml_path(options)))
         self.object_geom_names = add_object_pieces(spec, pieces, margin=margin)
         self.model = spec.compile()
@@ -100,6 +103,22 @@ class HandObjectProximity:
                 self._geom_role[g] = -2
             elif body in link_index and (m.geom_contype[g] or m.geom_conaffinity[g]):
                 self._geom_role[g] = link_index[body]
+
+    @cached_property
+    def centre(self) -> np.ndarray:
+        """(3,) the object's centre of mass at uniform density (object frame): the point the
+        simulator loads, about which force closure's torques are taken."""
+        total, moment = 0.0, np.zeros(3)
+        for v, f in self._pieces:
+            hull = trimesh.Trimesh(v, f, process=False).convex_hull
+            vol = float(hull.volume)
+            if vol > 0:
+                total += vol
+                moment += vol * np.asarray(hull.center_mass, np.float64)
+        if total <= 0:
+            every = np.concatenate([np.asarray(v, np.float64) for v, _ in self._pieces])
+            return (every.min(0) + every.max(0)) / 2
+        return moment / total
 
     def query(self, qpos: np.ndarray) -> ProximityResult:
         qpos = check_array("qpos", np.atleast_2d(qpos), (None, POSE_DIM))
