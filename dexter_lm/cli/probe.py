@@ -116,6 +116,7 @@ def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, f
 def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
     seed: int = 0, action_temperature: float | None = None,
+    position_temperature: float | None = None,
 ) -> dict:  # fmt: skip
     """One sample per row: errors to the nearest reference grasp of its object; force success
     raw (and refined)."""
@@ -129,7 +130,11 @@ def sampled(
             c = objects[oid]
             cache[oid] = GraspObject(c.points, c.normals, load_convex_pieces(c.mesh_path, c.scale))
         opts = GenerationOptions(
-            num_samples=1, refine=refine, seed=seed + i, action_temperature=action_temperature
+            num_samples=1,
+            refine=refine,
+            seed=seed + i,
+            action_temperature=action_temperature,
+            position_temperature=position_temperature,
         )
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts, refiner)
         raw_q.append(res.raw.grasps.qpos[0])
@@ -178,6 +183,7 @@ def run_probe(
     refine: bool = False,
     seed: int = 0,
     action_temperature: float | None = None,
+    position_temperature: float | None = None,
 ) -> dict:
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
@@ -193,7 +199,8 @@ def run_probe(
         references = {k: np.asarray(v, np.float64) for k, v in references.items()}
         tf = teacher_forced(model, processor, probe_rows(ds, tf_rows, seed), objects)
         smp = sampled(model, processor, probe_rows(ds, rows, seed), objects, references,
-                      out / split, workers, refine, seed, action_temperature)  # fmt: skip
+                      out / split, workers, refine, seed, action_temperature,
+                      position_temperature)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
         print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
     result["seconds"] = time.perf_counter() - t0

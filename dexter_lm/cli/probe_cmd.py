@@ -36,6 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--action-temperature", type=float, default=None,
         help="temperature of the action bins alone (default: that of the rest, 1; 0: greedy)",
     )  # fmt: skip
+    parser.add_argument(
+        "--position-temperature", type=float, default=None,
+        help="temperature of the contact position bins alone (default: 1; 0: greedy)",
+    )  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
         workers=args.workers, refine=args.refine, seed=args.seed,
         action_temperature=args.action_temperature,
+        position_temperature=args.position_temperature,
     )  # fmt: skip
     atomic_write_json(args.out / "probe.json", result)
     print(json.dumps(result, indent=1))

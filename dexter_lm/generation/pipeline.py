@@ -63,6 +63,7 @@ class GenerationOptions:
     temperature: float = 1.0
     # the action bins' own temperature (None: temperature; 0: the most likely bin)
     action_temperature: float | None = None
+    position_temperature: float | None = None  # the contact position bins' own
     top_p: float = 1.0
     seed: int = 0  # sampling and refinement
     batch_size: int = 32
@@ -166,6 +167,7 @@ def generate_grasps(
         num_threads=o.num_threads,
         normals=obj.normals,
         action_temperature=o.action_temperature,
+        position_temperature=o.position_temperature,
         examples=examples,
     )
     seconds = {"sample": time.perf_counter() - t0}

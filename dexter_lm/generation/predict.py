@@ -22,7 +22,14 @@ import numpy as np
 import torch
 from transformers import TopPLogitsWarper
 
-from dexter_lm.generation.grammar import ACTIONS, AFTER_ACTIONS, GraspGrammar
+from dexter_lm.generation.grammar import (
+    ACTIONS,
+    AFTER_ACTIONS,
+    AFTER_LINK,
+    POS1,
+    POS2,
+    GraspGrammar,
+)
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
@@ -125,6 +132,7 @@ def predict_grasps(
     normals: Any = None,
     action_temperature: float | None = None,
     examples: Sequence[Sequence[int]] | None = None,
+    position_temperature: float | None = None,
 ) -> GraspPrediction:
     """Sample ``num_samples`` grasps for one object cloud ``points`` (P, 3) in the object frame.
 
@@ -136,14 +144,16 @@ def predict_grasps(
     normals, for a model that reads them (estimated from the cloud when not given).
     ``action_temperature``: the temperature of the action bins alone (None: ``temperature``;
     0: the most likely bin), so that contacts can be sampled for variety while the pose that
-    realises them is decoded precisely. ``examples``: for a model with retrieval in context,
-    one retrieved grasp's token ids per sample (:meth:`DexterProcessor.example_ids`); each
-    sample is then prompted with its own.
+    realises them is decoded precisely; ``position_temperature`` likewise for the contact
+    position bins (the link tokens keep ``temperature``). ``examples``: for a model with
+    retrieval in context, one retrieved grasp's token ids per sample
+    (:meth:`DexterProcessor.example_ids`); each sample is then prompted with its own.
     """
     threads = auto_threads(model) if num_threads is None else num_threads
     kwargs = dict(
         batch_size=batch_size, constrained=constrained, max_new_tokens=max_new_tokens,
         max_contacts=max_contacts, normals=normals, action_temperature=action_temperature,
+        position_temperature=position_temperature,
     )  # fmt: skip
     with torch_threads(threads), torch.inference_mode():
         if examples is None:
@@ -179,16 +189,23 @@ def _sample(
     normals: Any = None,
     action_temperature: float | None = None,
     example: list[int] | None = None,
+    position_temperature: float | None = None,
 ) -> GraspPrediction:
     if num_samples < 1:
         raise ValueError(f"num_samples: must be >= 1, got {num_samples}")
     if temperature < 0:
         raise ValueError(f"temperature: must be >= 0, got {temperature}")
-    if action_temperature is not None and action_temperature < 0:
-        raise ValueError(f"action_temperature: must be >= 0, got {action_temperature}")
-    if action_temperature is not None and not constrained:
-        raise ValueError("action_temperature: needs constrained decoding (the grammar knows "
-                         "which tokens are action bins)")  # fmt: skip
+    split = {"action_temperature": action_temperature,
+             "position_temperature": position_temperature}  # fmt: skip
+    for name, value in split.items():
+        if value is not None and value < 0:
+            raise ValueError(f"{name}: must be >= 0, got {value}")
+        if value is not None and not constrained:
+            raise ValueError(f"{name}: needs constrained decoding (the grammar knows which "
+                             "tokens are bins)")  # fmt: skip
+    per_kind = action_temperature is not None or position_temperature is not None
+    t_act = temperature if action_temperature is None else action_temperature
+    t_pos = temperature if position_temperature is None else position_temperature
     if not 0 < top_p <= 1:
         raise ValueError(f"top_p: must be in (0, 1], got {top_p}")
     with_contacts = processor.with_contacts
@@ -241,9 +258,12 @@ def _sample(
                 scores = scores.masked_fill(~grammar.allowed(), float("-inf"))
             if t < len(schedule) and schedule[t] != FREE:
                 tok = torch.full((b,), schedule[t], dtype=torch.long)
-            elif action_temperature is not None:
-                temp = torch.where(grammar.state == ACTIONS, action_temperature, temperature)
-                tok = _sample_rows(scores, temp.float(), top_p_warp, gen)
+            elif per_kind:
+                st = grammar.state
+                temp = torch.full(st.shape, float(temperature))
+                temp[st == ACTIONS] = t_act
+                temp[(st == AFTER_LINK) | (st == POS1) | (st == POS2)] = t_pos
+                tok = _sample_rows(scores, temp, top_p_warp, gen)
             elif temperature == 0:
                 tok = scores.argmax(-1)
             else:
