@@ -290,7 +290,7 @@ def run_results(
     refine: bool = True,
     candidates: int = 4,
     docs: Path | None = None,
-    readme: Path | None = None,
+    readme: Path | list[Path] | None = None,
     command: str | None = None,
 ) -> dict:
     """Every table of docs/results.md; ``docs`` writes that page, ``readme`` updates the
@@ -451,8 +451,8 @@ def run_results(
     atomic_write_text(out / "results.md", results_markdown(results))
     if docs is not None:
         atomic_write_text(docs, results_page(results))
-    if readme is not None:
-        update_readme(readme, results)
+    for path in [readme] if isinstance(readme, (str, Path)) else (readme or []):
+        update_readme(path, results)
     return results
 
 

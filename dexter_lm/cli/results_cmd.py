@@ -20,13 +20,15 @@ ranked ("+ refine + rank": --candidates refined samples per row, the best kept b
 settled contacts, no simulation) unless --candidates 1.
 
 Writes OUT/results.md (the tables) and OUT/results.json; --docs FILE writes the docs page
-(docs/results.md in this repository) and --readme FILE updates the README's headline table, so
+(docs/results.md in this repository) and --readme FILE [FILE ...] updates the headline table
+between the headline markers of each file (the README, the default model's card), so
 no figure is ever copied by hand. Judged grasps are kept per method under OUT, so a rerun
 resumes; verdicts are reused only for unchanged grasps.
 
 Example:
   dexter results --data runs/data/dataset --model runs/model --woer runs/model_woer \
-      --out runs/results --docs docs/results.md --readme README.md
+      --out runs/results --docs docs/results.md \
+      --readme README.md dexter_lm/default_model/README.md
 """
 
 
@@ -54,7 +56,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--docs", type=Path, default=None, help="also write this docs page")
     parser.add_argument(
-        "--readme", type=Path, default=None, help="update this README's headline table"
+        "--readme",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="update the headline table between the headline markers of these files",
     )
 
 
@@ -74,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--dexgraspnet: {str(args.dexgraspnet)!r} has no dataset/ folder")
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out: {str(args.out)!r} is a file; the results need a folder")
-    if args.readme is not None:
-        check_headline_markers(args.readme)
+    for path in args.readme or []:
+        check_headline_markers(path)
     # the driver's heavy imports (torch, the model, MuJoCo, datasets) only after the checks
     from dexter_lm.cli.experiments import run_results
 
