@@ -159,8 +159,6 @@ def test_specs_follow_templates():
     assert OPPOSITION["Lateral"] == OppositionSpec("pad", ("ff",))
     assert OPPOSITION["Fixed Hook"] == OppositionSpec("palm", ("ff", "mf", "rf", "lf"))
     assert OPPOSITION["Sphere 3 Finger"] == OppositionSpec("palm", ("ff", "mf"))
-    assert OPPOSITION["Large Diameter"].opposing_link == "rh_mfdistal"
-    assert OPPOSITION["Tripod"].opposing_link == "rh_ffdistal"
     assert OPPOSITION["Tripod"].reference_link == "rh_thdistal"
 
 
@@ -199,9 +197,20 @@ def test_jaw_contacts_and_steering():
     p1, p2 = jaw_contacts(g, pts)
     assert p1[1] == pytest.approx(-0.03, abs=2e-4) and p2[1] == pytest.approx(0.03, abs=2e-4)
     steer = gripper_steering(g, pts, "Tripod")
-    assert [s[0] for s in steer] == ["rh_thdistal", "rh_ffdistal"]
-    assert [s[0] for s in gripper_steering(g, pts, "Power Sphere")] == ["rh_palm", "rh_mfdistal"]
-    assert [s[0] for s in gripper_steering(g, pts)] == ["rh_thdistal", "rh_ffdistal"]
+    assert [s[0] for s in steer] == ["rh_thdistal", "rh_ffdistal", "rh_mfdistal"]
+    np.testing.assert_allclose(steer[0][1], p1)  # the jaw 2 cm off the ball: its contact
+    ff, mf = steer[1][1], steer[2][1]
+    assert ff[2] < 0 < mf[2]  # index then middle along the gripper's y (world z) for a pad
+    assert np.linalg.norm(mf - ff) == pytest.approx(0.022, abs=0.003)  # one finger pitch
+    for p in (ff, mf):
+        assert any(np.array_equal(p, q) for q in pts)  # moved onto the cloud
+    palm = gripper_steering(g, pts, "Power Sphere")
+    assert [s[0] for s in palm] == ["rh_palm"] + [f"rh_{f}distal" for f in ("ff", "mf", "rf", "lf")]
+    assert [round(float(s[1][2]), 3) > 0 for s in palm[1:]] == [True, True, False, False]
+    # jaws on the surface (width = the ball's diameter) are taken as they are, then snapped
+    exact = gripper_steering(GripperPose(np.zeros(3), rot, width=0.06), pts)
+    assert [s[0] for s in exact] == ["rh_thdistal", "rh_ffdistal"]
+    assert np.linalg.norm(exact[1][1] - [0, 0.03, 0]) < 0.002
     off = GripperPose(np.array([0.1, 0.1, 0.0]), rot, width=0.05)
     with pytest.raises(ValueError, match="closing line passes"):
         jaw_contacts(off, pts)
@@ -385,3 +394,68 @@ def test_eval_registers_taxonomy_metrics():
     text = markdown_summary(info)
     assert "| grasp type | n | success_rate | type_fidelity | naturalness |" in text
     assert "| Tripod | 1 | 1.000 | 1.000 | 0.500 |" in text
+
+
+def _wrap_table(tmp_path):
+    from dexter_lm.geometry.convex_obj import save_convex_pieces
+    from dexter_lm.grasp.grasp import Grasp
+    from dexter_lm.grasp.table import GraspTable, write_grasp_table
+
+    mesh = tmp_path / "cylinder.obj"
+    save_convex_pieces(mesh, cylinder_pieces())
+    table = GraspTable(
+        grasps=Grasp(np.stack([WRAP_QPOS, WRAP_QPOS, WRAP_QPOS])),
+        object_id=["cylinder"] * 3,
+        object_path=[str(mesh)] * 3,
+        object_scale=np.ones(3),
+        grasp_type=["Palmar Pinch", "Large Diameter", None],
+    )
+    return write_grasp_table(tmp_path / "grasps.parquet", table)
+
+
+def test_convert_command(tmp_path, capsys):
+    from dexter_lm.cli import main
+
+    grasps = _wrap_table(tmp_path)
+    out, figure = tmp_path / "conv", tmp_path / "docs" / "fig.png"
+    argv = ["convert", str(grasps), "--out", str(out), "--format", "json", "--figure", str(figure)]
+    assert main(argv) == 0
+    rows = read_gripper_table(out / "grippers.json")
+    assert [r["grasp_type"] for r in rows] == ["Palmar Pinch", None]  # the wrap has no palm
+    assert rows[0]["angle_deg"] == pytest.approx(0.0, abs=1e-9)
+    summary = json.loads((out / "conversion.json").read_text())
+    assert summary["per_type"]["Large Diameter"]["reasons"] == {"no_reference_contact": 1}
+    assert summary["per_type"]["untyped (pad)"]["converted"] == 1
+    assert summary["precision_pinch"]["n"] == 1
+    assert figure.read_bytes() == (out / "conversion_boxplot.png").read_bytes()
+    assert "| Palmar Pinch | pad | 1/1 | 0.0 [0.0–0.0] | 0.0 [0.0–0.0] |" in capsys.readouterr().out
+    assert main(["convert", str(grasps), "--out", str(out), "--grasp-type", "Stick"]) == 2
+    assert "--grasp-type: unknown grasp type 'Stick'" in capsys.readouterr().err
+    assert main(["convert", str(grasps), "--out", str(grasps)]) == 2  # the input is a file
+
+
+def test_taxonomy_agreement():
+    from dexter_lm.cli.taxonomy_cmd import agreement
+    from dexter_lm.grasp.opposition import Conversion, Opposition
+
+    def turned(angle):
+        c, s = np.cos(angle), np.sin(angle)
+        return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+    prompt = GripperPose(np.zeros(3), np.eye(3), 0.04)
+    vf1 = np.array([-0.02, 0.01, 0.0])
+    vf2 = vf1 + 0.04 * turned(0.3)[:, 0]  # its virtual-finger line: 0.3 rad off the prompt's
+    x = np.array([1.0, 0, 0])
+    opp = Opposition("pad", vf1, vf2, x, -x, vf1, vf2, ("ff", "mf"))
+    back = GripperPose(np.array([0.01, 0, 0]), turned(0.2), 0.04)  # its conversion: 0.2 rad
+    a = agreement(prompt, Conversion("Tripod", OPPOSITION["Tripod"], opp, back), 15.0, 1.5)
+    assert a["angle_deg"] == pytest.approx(np.degrees(0.2)) and a["centre_cm"] == 1.0
+    assert a["within"] and not a["vf_within"]
+    assert a["vf_angle_deg"] == pytest.approx(np.degrees(0.3))
+    assert a["vf_centre_cm"] == pytest.approx(100 * np.linalg.norm((vf1 + vf2) / 2))
+    assert not agreement(prompt, Conversion("Tripod", None, opp, back), 10.0, 1.5)["within"]
+    failed = Conversion("Tripod", OPPOSITION["Tripod"], reason="no_reference_contact")
+    assert agreement(prompt, failed, 15.0, 1.5) == {
+        "converted": False, "within": False, "vf_within": False,
+        "reason": "no_reference_contact",
+    }  # fmt: skip

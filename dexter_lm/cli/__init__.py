@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("dexter_lm.cli.train_cmd", "train a DextER grasp model (or --resume a run)"),
     "generate": ("dexter_lm.cli.generate_cmd", "generate grasps for an object + instruction"),
     "convert": ("dexter_lm.cli.convert_cmd", "dexterous grasps to parallel-gripper poses"),
+    "taxonomy": ("dexter_lm.cli.taxonomy_cmd", "measure generation from gripper poses and types"),
     "eval": ("eval.cli", "evaluate grasps in MuJoCo simulation"),
     "bench": ("dexter_lm.cli.bench_cmd", "run every benchmark, print one JSON object"),
     "probe": ("dexter_lm.cli.probe_cmd", "measure a model quickly on fixed rows (minutes)"),

@@ -179,7 +179,7 @@ def summarize(table, conversions) -> dict:
     pad_a, pad_c = [], []
     for name in sorted(groups, key=_type_order):
         g = groups[name]
-        mode = OPPOSITION[name].mode if name in OPPOSITION else name
+        mode = OPPOSITION[name].mode if name in OPPOSITION else name[len("untyped (") : -1]
         out["per_type"][name] = {
             "n": g["n"],
             "converted": len(g["angles"]),

@@ -41,8 +41,8 @@ it) and records NAME as each grasp's grasp_type, which `dexter eval`'s type fide
 an unknown name is an error listing the 19 known ones. --gripper x,y,z,qw,qx,qy,qz,width is a
 parallel-gripper grasp in the object frame (closing axis = the rotation's x, from the thumb's
 or palm's jaw to the other): the type's reference link (the thumb tip, or the palm for a palm
-type) is steered to where the first jaw meets the object along the closing line, and an
-opposing fingertip to where the second does (thumb and index without --grasp-type). Refinement
+type) is steered to where the first jaw meets the object, and the type's opposing fingertips
+side by side around where the second does (thumb and index without --grasp-type). Refinement
 keeps steered links on their points.
 
 Collision geometry: MuJoCo collides every mesh as its convex hull, so a plain mesh (no convex

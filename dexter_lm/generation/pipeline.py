@@ -139,7 +139,7 @@ def generate_grasps(
 
     ``grasp_type`` (a Feix name, :mod:`dexter_lm.grasp.taxonomy`) appends the type's fixed
     sentence to the instruction; ``gripper`` (a parallel-gripper pose in the object frame)
-    steers the type's two opposing links to where its jaws meet the object, before any
+    steers the type's opposing virtual fingers to where its jaws meet the object, before any
     ``contacts`` (:func:`~dexter_lm.grasp.opposition.gripper_steering`)."""
     o = options
     instruction = with_grasp_type(instruction, grasp_type)

@@ -70,6 +70,8 @@ PALM_LINK = "rh_palm"
 WEIGHT_FLOOR = 0.001
 # below this length (m) a direction is taken as undefined
 _EPS = 1e-9
+# a palm facing within 45° of the closing axis gives no approach axis worth the name
+FACING_MAX_COS = float(np.cos(np.radians(45.0)))
 
 
 @dataclass(frozen=True)
@@ -91,15 +93,6 @@ class OppositionSpec:
     def reference_link(self) -> str:
         """The link steered to OP1 when a gripper pose prompts a grasp of this type."""
         return "rh_thdistal" if self.mode == "pad" else PALM_LINK
-
-    @property
-    def opposing_link(self) -> str:
-        """The link steered to OP2: the first opposing finger's distal link for a pad grasp,
-        the middle one of the opposing fingers (the radial one of the middle two) for a palm
-        grasp, whose OP2 is their centroid."""
-        k = 0 if self.mode == "pad" else (len(self.opposing) - 1) // 2
-        f = self.opposing[k]
-        return f"rh_{f}distal"
 
 
 def _spec_from_template(name: str) -> OppositionSpec:
@@ -456,16 +449,19 @@ class GripperPose:
 
 
 def gripper_pose(opp: Opposition, palm_rotation: np.ndarray) -> GripperPose:
-    """The parallel-gripper pose of an opposition; the approach axis is the direction the
-    palm faces (−y of the palm frame) made perpendicular to the closing axis."""
+    """The parallel-gripper pose of an opposition. The approach axis is the direction the
+    palm faces (−y of the palm frame) made perpendicular to the closing axis; where the palm
+    faces along the closing axis (a palm opposition squeezes along the palm's normal), the
+    direction the fingers point (+z of the palm frame) instead. Either way y = z × x runs
+    across the fingers: from the index towards the little finger in a pad grasp, the other way
+    in a palm grasp."""
     x = opp.axis
-    facing = -np.asarray(palm_rotation)[:, 1]
-    z = _unit(facing - (facing @ x) * x)
-    if z is None:  # the palm faces along the closing axis: approach along the fingers
-        fingers = np.asarray(palm_rotation)[:, 2]
-        z = _unit(fingers - (fingers @ x) * x)
-        if z is None:
-            raise OppositionError("degenerate", "no approach axis perpendicular to the closing")
+    rot = np.asarray(palm_rotation)
+    facing, fingers = -rot[:, 1], rot[:, 2]
+    base = facing if abs(facing @ x) <= FACING_MAX_COS else fingers
+    z = _unit(base - (base @ x) * x)
+    if z is None:
+        raise OppositionError("degenerate", "no approach axis perpendicular to the closing")
     y = np.cross(z, x)
     return GripperPose(opp.centre, np.stack([x, y, z], axis=1), opp.width, opp.score)
 
@@ -555,15 +551,43 @@ def jaw_contacts(gripper: GripperPose, points: np.ndarray) -> tuple[np.ndarray, 
     return points[idx[np.argmin(t[idx])]], points[idx[np.argmax(t[idx])]]
 
 
+# m: fingertip contacts sit about this far apart across the hand (the pitch of the index,
+# middle and ring knuckles in the hand model), along the gripper's y axis
+FINGER_PITCH = 0.022
+# m: a gripper's own jaw point this close to the cloud is taken as the contact (a pose from
+# `dexter convert` puts its jaws on OP1 and OP2); farther (a planner's opening), the point
+# where the closing line meets the cloud is
+JAW_ON_SURFACE = 0.01
+
+
 def gripper_steering(
     gripper: GripperPose, points: np.ndarray, grasp_type: str | None = None
 ) -> list[tuple[str, np.ndarray]]:
     """Steering contacts that ask for a dexterous grasp holding the object where the gripper
-    would: the reference link of the type's opposition at the OP1 jaw's contact and an
-    opposing finger's link at the OP2 jaw's (a thumb–index pinch when no type is given)."""
+    would: the reference link of the type's opposition (thumb tip, or palm) at the OP1 jaw's
+    contact, and the opposing fingertips side by side around the OP2 jaw's, one finger pitch
+    apart along the gripper's y axis in the order the hand puts them (so that the opposing
+    virtual finger is centred on OP2), each point moved to the nearest cloud point. Without a
+    type, a thumb–index pinch."""
+    points = check_array("points", points, (None, 3))
     spec = OppositionSpec("pad", ("ff",)) if grasp_type is None else opposition_spec(grasp_type)
-    p1, p2 = jaw_contacts(gripper, points)
-    return [(spec.reference_link, p1), (spec.opposing_link, p2)]
+    c1, c2 = jaw_contacts(gripper, points)
+
+    def nearest(p: np.ndarray) -> np.ndarray:
+        return points[int(np.argmin(np.linalg.norm(points - p, axis=1)))]
+
+    jaws = []
+    for own, hit in zip(gripper.jaws, (c1, c2)):
+        on = float(np.min(np.linalg.norm(points - own, axis=1))) <= JAW_ON_SURFACE
+        jaws.append(own if on else hit)
+    # the hand puts its fingers along +y of a pad grasp's gripper frame, along -y of a palm's
+    sign = 1.0 if spec.mode == "pad" else -1.0
+    k = len(spec.opposing)
+    out = [(spec.reference_link, nearest(jaws[0]))]
+    for i, f in enumerate(spec.opposing):
+        offset = sign * (i - (k - 1) / 2.0) * FINGER_PITCH
+        out.append((f"rh_{f}distal", nearest(jaws[1] + offset * gripper.rotation[:, 1])))
+    return out
 
 
 def convert_table(

@@ -1,0 +1,305 @@
+"""``dexter taxonomy``: generation from parallel-gripper poses (and by grasp type), measured on a
+dataset's held-out rows."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dexter_lm.io.paths import check_output_dir
+
+DESCRIPTION = """Measure generation from parallel-gripper poses on a dataset's held-out rows.
+
+  dexter taxonomy --data runs/data/dataset --split unseen_obj --rows 80 --out runs/taxonomy
+
+For each row, its own grasp is converted to a gripper pose (`dexter convert`'s method), and the
+model generates one refined grasp per arm:
+
+  unprompted  the row's instruction, nothing else (the baseline, as `dexter results`' model row)
+  gripper     the row's instruction, the row's grasp type, and the gripper pose: the type's
+              opposing links steered to where the jaws meet the object (`dexter generate
+              --gripper`); the type's sentence is appended only when the model was trained with
+              grasp types in its prompts (--type-phrase auto), or as --type-phrase says
+  typed       (with --typed) the instruction and the type's sentence, no gripper: type
+              conditioning on its own
+  dataset     the rows' own grasps, judged the same way (the reference: how often the data
+              itself holds and matches its type)
+
+Each generated grasp is converted back with the row's type: it is *within* when its two-point
+opposition (the gripper pose it converts to) has its closing axis within --max-angle degrees
+of the prompting gripper's and its centre within --max-centre cm of the gripper's position; a
+grasp without the contacts of that opposition is not. *VF line* does the same for the grasp's
+virtual-finger line (reference contact to the opposing fingers' centroid, centred between
+them), which also counts how far the grasp itself is from a two-point opposition (the
+conversion's own deviation, `dexter convert`). Every arm is judged with
+the force protocol (`eval.api.evaluate_grasps`, --workers) with the type fidelity and
+naturalness metrics, the row's type as each grasp's. Writes --out/taxonomy.json,
+--out/summary.md (printed) and per arm a folder with its grasps (grasps.parquet) and their
+evaluation.
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", type=Path, required=True, help="dataset folder")
+    parser.add_argument("--split", default="unseen_obj", help="held-out split (unseen_obj)")
+    parser.add_argument("--rows", type=int, default=80, help="rows drawn (seeded; default 80)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--type-phrase",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="append the grasp type's sentence in the gripper arm (auto: when the model was "
+        "trained with data.grasp_type_prompt > 0)",
+    )
+    parser.add_argument("--typed", action="store_true", help="add the typed arm (type only)")
+    parser.add_argument("--max-angle", type=float, default=15.0, help="degrees (15)")
+    parser.add_argument("--max-centre", type=float, default=1.5, help="cm (1.5)")
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    if not args.data.is_dir():
+        raise FileNotFoundError(f"--data: dataset folder {str(args.data)!r} not found")
+    if args.rows < 1:
+        raise ValueError(f"--rows: must be >= 1, got {args.rows}")
+    if args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    for name in ("max_angle", "max_centre"):
+        if not getattr(args, name) > 0:
+            raise ValueError(f"--{name.replace('_', '-')}: must be > 0")
+    if args.model is not None and not args.model.exists():
+        raise ValueError(f"--model: {str(args.model)!r} does not exist")
+    check_output_dir(
+        args.out, "--out", {"--data": args.data}, writes=("taxonomy.json", "summary.md")
+    )
+
+
+def _table(rows, objects, qpos, grasp_types, source: str):
+    from dexter_lm.grasp.grasp import Grasp
+    from dexter_lm.grasp.table import GraspTable
+
+    return GraspTable(
+        grasps=Grasp(np.asarray(qpos)),
+        object_id=[r["object_id"] for r in rows],
+        object_path=[objects[r["object_id"]].mesh_path for r in rows],
+        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
+        grasp_id=[r["grasp_id"] for r in rows],
+        instruction=[r["instruction"] for r in rows],
+        grasp_type=list(grasp_types),
+        source=source,
+    )
+
+
+def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> dict:
+    """How a generated grasp sits against the gripper that prompted it: its two-point
+    opposition (the gripper pose it converts to: closing axis OP1 → OP2 and centre;
+    ``angle_deg``, ``centre_cm``, ``within``) and its virtual-finger line (reference contact →
+    opposing fingers' centroid and their midpoint; ``vf_*``, which also counts the
+    conversion's own deviation from that line)."""
+    from dexter_lm.grasp.opposition import axis_angle_deg
+
+    if not conversion.ok:
+        return {"converted": False, "within": False, "vf_within": False,
+                "reason": conversion.reason}  # fmt: skip
+    o, g = conversion.opposition, conversion.gripper
+    angle = axis_angle_deg(g.closing_axis, gripper.closing_axis)
+    centre = float(np.linalg.norm(g.position - gripper.position)) * 100
+    vf_angle = axis_angle_deg(o.original_axis, gripper.closing_axis)
+    vf_centre = float(np.linalg.norm(o.original_centre - gripper.position)) * 100
+    return {
+        "converted": True,
+        "angle_deg": angle,
+        "centre_cm": centre,
+        "within": bool(angle <= max_angle and centre <= max_centre_cm),
+        "vf_angle_deg": vf_angle,
+        "vf_centre_cm": vf_centre,
+        "vf_within": bool(vf_angle <= max_angle and vf_centre <= max_centre_cm),
+    }
+
+
+def _rate(values) -> float | None:
+    values = list(values)
+    return float(np.mean(values)) if values else None
+
+
+def run(args: argparse.Namespace) -> int:
+    check_arguments(args)
+    # the model, the simulator and the dataset only once the arguments are checked
+    from dexter_lm.cli.convert_cmd import dataset_table
+    from dexter_lm.cli.experiments import ObjectCache
+    from dexter_lm.cli.generate_cmd import trained_with_grasp_types
+    from dexter_lm.dataset import load_grasp_dataset
+    from dexter_lm.generation import GenerationOptions, generate_grasps, load_model
+    from dexter_lm.grasp.opposition import convert_table, gripper_steering
+    from dexter_lm.grasp.table import write_grasp_table
+    from dexter_lm.io.atomic import atomic_write_json, atomic_write_text
+    from dexter_lm.refinement import GraspRefiner
+    from eval.api import evaluate_grasps
+
+    ds, objects = load_grasp_dataset(args.data)
+    if args.split not in ds:
+        raise ValueError(f"--split: {args.split!r} is not a split of {args.data} ({list(ds)})")
+    split = ds[args.split]
+    table = dataset_table(args.data, [args.split])
+    conversions = convert_table(table)
+    ok = [i for i, c in enumerate(conversions) if c.ok and table.grasp_type[i]]
+    if not ok:
+        raise ValueError(f"--split: no grasp of {args.split!r} converts to a gripper pose")
+    pick = sorted(np.random.default_rng(args.seed).permutation(ok)[: args.rows].tolist())
+    rows = [split[i] for i in pick]
+    grippers = [conversions[i].gripper for i in pick]
+    types = [table.grasp_type[i] for i in pick]
+
+    model, processor, model_dir = load_model(args.model)
+    phrase = {"on": True, "off": False}.get(args.type_phrase, trained_with_grasp_types(model_dir))
+    cache, refiner = ObjectCache(objects), GraspRefiner()
+    arms = ["unprompted", "gripper"] + (["typed"] if args.typed else [])
+    qpos: dict[str, list] = {a: [] for a in arms}
+    qpos["dataset"] = [np.asarray(r["grasp"], dtype=np.float64) for r in rows]
+    for k, (r, g, t) in enumerate(zip(rows, grippers, types)):
+        obj = cache(r["object_id"])
+        options = GenerationOptions(num_samples=1, refine=True, seed=args.seed + k)
+        for arm in arms:
+            if arm == "unprompted":
+                res = generate_grasps(
+                    model, processor, obj, r["instruction"], None, options, refiner
+                )
+            elif arm == "gripper":
+                steer = gripper_steering(g, obj.points, t)
+                res = generate_grasps(
+                    model,
+                    processor,
+                    obj,
+                    r["instruction"],
+                    steer,
+                    options,
+                    refiner,
+                    grasp_type=t if phrase else None,
+                )
+            else:
+                res = generate_grasps(
+                    model, processor, obj, r["instruction"], None, options, refiner, grasp_type=t
+                )
+            qpos[arm].append(res.grasps.grasps.qpos[0])
+        print(f"row {k + 1}/{len(rows)} {t}", flush=True)
+
+    report: dict = {
+        "data": str(args.data),
+        "split": args.split,
+        "rows": len(rows),
+        "model": str(model_dir),
+        "type_phrase": phrase,
+        "arms": {},
+        "thresholds": {"angle_deg": args.max_angle, "centre_cm": args.max_centre},
+    }
+    per_row = []
+    arms.append("dataset")
+    for arm in arms:
+        gen = _table(rows, objects, qpos[arm], types, f"dexter-lm/{arm}")
+        write_grasp_table(args.out / arm / "grasps.parquet", gen)
+        back = convert_table(gen)
+        agree = [agreement(g, c, args.max_angle, args.max_centre) for g, c in zip(grippers, back)]
+        info = evaluate_grasps(
+            gen,
+            "force",
+            workers=args.workers,
+            out_dir=args.out / arm,
+            metrics=["penetration", "contact", "type_fidelity", "naturalness"],
+        )
+        verdicts = {v["grasp_id"]: v for v in info["grasps"]}
+        a = info["aggregate"]
+        converted = [x for x in agree if x["converted"]]
+        report["arms"][arm] = {
+            "success_force": a["success_rate"],
+            "within": _rate(x["within"] for x in agree),
+            "vf_within": _rate(x["vf_within"] for x in agree),
+            "converted": _rate(x["converted"] for x in agree),
+            "angle_deg_median": float(np.median([x["angle_deg"] for x in converted]))
+            if converted
+            else None,
+            "centre_cm_median": float(np.median([x["centre_cm"] for x in converted]))
+            if converted
+            else None,
+            "type_fidelity": a.get("type_fidelity"),
+            "naturalness": a.get("naturalness"),
+            "natural": a.get("natural"),
+        }
+        for k, (r, x) in enumerate(zip(rows, agree)):
+            if len(per_row) <= k:
+                per_row.append({"grasp_id": r["grasp_id"], "grasp_type": types[k]})
+            v = verdicts.get(r["grasp_id"], {})
+            per_row[k][arm] = {
+                **x,
+                "success": bool(v.get("success")),
+                "type_fidelity": (v.get("metrics") or {}).get("type_fidelity"),
+            }
+    report["per_type"] = _per_type(per_row, arms)
+    report["per_row"] = per_row
+    atomic_write_json(args.out / "taxonomy.json", report)
+    text = summary_markdown(report)
+    atomic_write_text(args.out / "summary.md", text)
+    print(text)
+    print(json.dumps({"out": str(args.out), "rows": len(rows)}))
+    return 0
+
+
+def _per_type(per_row: list[dict], arms: list[str]) -> dict:
+    out: dict = {}
+    for row in per_row:
+        out.setdefault(row["grasp_type"], []).append(row)
+    return {
+        t: {
+            "n": len(rs),
+            **{
+                f"{arm}_{key}": _rate(r[arm][key] for r in rs if r[arm].get(key) is not None)
+                for arm in arms
+                for key in ("within", "success", "type_fidelity")
+            },
+        }
+        for t, rs in sorted(out.items())
+    }
+
+
+def summary_markdown(report: dict) -> str:
+    def f(v, pct=False):
+        if v is None:
+            return "–"
+        return f"{100 * v:.1f} %" if pct else f"{v:.2f}"
+
+    t = report["thresholds"]
+    lines = [
+        f"# Generation from gripper poses ({report['split']}, {report['rows']} rows)",
+        "",
+        f"model {report['model']}; type sentence in the gripper arm: "
+        f"{'yes' if report['type_phrase'] else 'no'}; within = the grasp's two-point "
+        f"opposition (the gripper pose it converts to) ≤ {t['angle_deg']:g}° from the "
+        f"prompting gripper's closing axis and its centre ≤ {t['centre_cm']:g} cm from the "
+        "gripper's; VF line = the same for its virtual-finger line (reference contact to the "
+        "opposing fingers' centroid)",
+        "",
+        "| arm | within | VF line within | converted | angle ° (median) | centre cm "
+        "(median) | success (force) | type fidelity | naturalness |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for arm, a in report["arms"].items():
+        lines.append(
+            f"| {arm} | {f(a['within'], True)} | {f(a['vf_within'], True)} | "
+            f"{f(a['converted'], True)} | {f(a['angle_deg_median'])} | "
+            f"{f(a['centre_cm_median'])} | {f(a['success_force'], True)} | "
+            f"{f(a['type_fidelity'], True)} | {f(a['naturalness'])} |"
+        )
+    arms = list(report["arms"])
+    lines += [
+        "",
+        "| grasp type | n | " + " | ".join(f"{a} within / success" for a in arms) + " |",
+        "|---|---|" + "---|" * len(arms),
+    ]
+    for name, s in report["per_type"].items():
+        cells = [f"{f(s[f'{a}_within'], True)} / {f(s[f'{a}_success'], True)}" for a in arms]
+        lines.append(f"| {name} | {s['n']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
