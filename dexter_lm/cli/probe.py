@@ -65,8 +65,12 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
             examples.append(ex)
         b = processor.collate(examples)
         with torch.inference_mode():
+            extra = {k: b[k] for k in ("bin_slots", "bin_values") if k in b}
             logits = model(
-                input_ids=b["input_ids"], points=b["points"], attention_mask=b["attention_mask"]
+                input_ids=b["input_ids"],
+                points=b["points"],
+                attention_mask=b["attention_mask"],
+                **extra,
             ).logits
         pred = logits[:, :-1].argmax(-1)  # predicts position t + 1
         for k, (r, ex) in enumerate(zip(chunk, examples)):

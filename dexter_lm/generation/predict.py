@@ -33,7 +33,7 @@ from dexter_lm.generation.grammar import (
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
-from dexter_lm.modeling.processing_dexter import DexterProcessor
+from dexter_lm.modeling.processing_dexter import BinSlotTracker, DexterProcessor
 from dexter_lm.threads import auto_threads, torch_threads
 
 FREE = -1  # a slot of the steering schedule the model fills
@@ -222,11 +222,17 @@ def _sample(
     schedule = steering_schedule(processor, steer, centre) if steer else []
     head = schedule[: schedule.index(FREE)] if FREE in schedule else list(schedule)
     ids = torch.tensor([prompt + head], dtype=torch.long, device=device)
+    numeric = {}
+    if processor.bin_features:
+        sl, va = processor.bin_slots(prompt + head)
+        numeric = {"bin_slots": torch.tensor([sl], device=device),
+                   "bin_values": torch.tensor([va], device=device)}  # fmt: skip
     out = model(
         input_ids=ids,
         points=torch.from_numpy(pts)[None].to(device),
         use_cache=True,
         logits_to_keep=1,
+        **numeric,
     )
     prompt_cache, prompt_logits = out.cache, out.logits[:, -1].float()
     d = processor.grasp_tokenizer.action_dim
@@ -249,6 +255,7 @@ def _sample(
             device="cpu",
         )
         grammar.force(head)
+        tracker = BinSlotTracker(processor, b, prompt + head) if processor.bin_features else None
         steps: list[torch.Tensor] = []  # (b,) sampled ids per step
         ended = torch.zeros(b, dtype=torch.bool)
         tail: list[int] = []
@@ -282,8 +289,16 @@ def _sample(
                 ended |= tok == processor.ids.im_end
                 if bool(ended.all()):
                     break
-            logits = model(input_ids=tok[:, None].to(device), cache=cache, use_cache=True)
-            logits = logits.logits[:, -1]
+            numeric = {}
+            if tracker is not None:
+                sl, va = tracker.step(tok)
+                numeric = {
+                    "bin_slots": sl[:, None].to(device),
+                    "bin_values": va[:, None].to(device),
+                }
+            logits = model(input_ids=tok[:, None].to(device), cache=cache, use_cache=True,
+                           **numeric).logits  # fmt: skip
+            logits = logits[:, -1]
         sampled = torch.stack(steps, 1).tolist() if steps else [[] for _ in range(b)]
         all_ids += [list(head) + row + tail for row in sampled]
     return _decode(processor, all_ids, centre)

@@ -86,9 +86,17 @@ class DexterConfig(PreTrainedConfig):
     vision_pad_token_id: int = 0
     projector_hidden_act: str = "gelu"
     tie_word_embeddings: bool = True
+    # numbers as numbers: a bin token's input embedding also carries its value (Fourier
+    # features of the bin's place in its range) and its slot (which contact axis or action
+    # field it is), so neighbouring bins share what they learn; 0 slots: off
+    num_bin_slots: int = 0
+    bin_frequencies: int = 8
 
     def __post_init__(self, **kwargs):
         super().__post_init__(**kwargs)
+        if self.num_bin_slots < 0 or self.bin_frequencies < 1:
+            raise ValueError(f"num_bin_slots / bin_frequencies: invalid ({self.num_bin_slots}, "
+                             f"{self.bin_frequencies})")  # fmt: skip
         if self.vision_pad_token_id < 0:
             raise ValueError(f"vision_pad_token_id: must be >= 0, got {self.vision_pad_token_id}")
         self.tie_word_embeddings = bool(getattr(self.text_config, "tie_word_embeddings", False))

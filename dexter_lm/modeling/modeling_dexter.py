@@ -50,6 +50,28 @@ class DexterProjector(nn.Module):
         return self.linear_2(self.act(self.linear_1(x)))
 
 
+class BinEmbedding(nn.Module):
+    """What a bin token adds to its id's embedding: its slot (contact axis x/y/z, or action
+    field 0..D-1; slot 0 is "not a bin") and its value v in [0, 1] as Fourier features
+    sin/cos(2^k pi v), k < ``frequencies`` — enough octaves to tell neighbouring bins apart."""
+
+    def __init__(self, num_slots: int, frequencies: int, hidden: int) -> None:
+        super().__init__()
+        self.slot = nn.Embedding(num_slots, hidden)
+        self.value = nn.Linear(2 * frequencies + 1, hidden)
+        self.register_buffer(
+            "freqs", torch.pi * 2.0 ** torch.arange(frequencies, dtype=torch.float32),
+            persistent=False,
+        )  # fmt: skip
+
+    def forward(self, slots: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+        """(B, L) slots and values → (B, L, H), zero where the slot is 0."""
+        angles = values.float()[..., None] * self.freqs  # (B, L, F)
+        feats = torch.cat([angles.sin(), angles.cos(), values.float()[..., None]], dim=-1)
+        is_bin = (slots > 0).unsqueeze(-1)
+        return torch.where(is_bin, self.slot(slots) + self.value(feats), 0.0)
+
+
 class DexterPreTrainedModel(PreTrainedModel):
     config: DexterConfig
     config_class = DexterConfig
@@ -91,6 +113,13 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             self.point_encoder.out_dim, config.text_config.hidden_size, config.projector_hidden_act
         )
         self.language_model = AutoModelForCausalLM.from_config(config.text_config)
+        self.bin_embedding = (
+            BinEmbedding(
+                config.num_bin_slots, config.bin_frequencies, config.text_config.hidden_size
+            )
+            if config.num_bin_slots
+            else None
+        )
         self.post_init()
 
     # -- plumbing the HF helpers expect -----------------------------------------------------
@@ -144,6 +173,8 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
         labels: torch.LongTensor | None = None,
         use_cache: bool | None = None,
         logits_to_keep: int = 0,
+        bin_slots: torch.LongTensor | None = None,
+        bin_values: torch.Tensor | None = None,
         **kwargs,
     ) -> DexterOutput:
         """``points`` (B, P, 3) in the processor's centred frame, or ``visual_features``
@@ -155,6 +186,13 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             raise ValueError("forward: pass input_ids or inputs_embeds")
         if inputs_embeds is None:
             inputs_embeds = self.get_input_embeddings()(input_ids)  # (B, L, H)
+        if self.bin_embedding is not None:
+            if bin_slots is None or bin_values is None:
+                raise ValueError("forward: this model reads bin_slots and bin_values (the "
+                                 "processor's bin_features) beside input_ids")  # fmt: skip
+            inputs_embeds = inputs_embeds + self.bin_embedding(bin_slots, bin_values).to(
+                inputs_embeds.dtype
+            )
         mask = attention_mask
         if points is not None and visual_features is not None:
             raise ValueError("forward: pass points or visual_features, not both")

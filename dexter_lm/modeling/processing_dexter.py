@@ -80,6 +80,7 @@ class DexterProcessor:
         with_contacts: bool = True,
         point_features: str = "xyz",
         retrieval: RetrievalIndex | None = None,
+        bin_features: bool = False,
     ) -> None:
         if int(num_points) < 1:
             raise ValueError(f"num_points: must be >= 1, got {num_points}")
@@ -103,6 +104,8 @@ class DexterProcessor:
         # retrieval in context: each prompt shows a grasp of the training object nearest in
         # shape (dexter_lm.retrieval), written in the answer's token format
         self.retrieval = retrieval
+        # a model with numeric bin embeddings reads each token's bin slot and value too
+        self.bin_features = bool(bin_features)
         # the tokens' layout, and the layout grasps come in and go out in (the same, unless
         # the tokens are anchored: then they decode into the layout they are anchored from)
         self.layout = grasp_tokenizer.layout
@@ -370,12 +373,61 @@ class DexterProcessor:
             labels[i, :k] = torch.tensor(e["labels"])
             attention[i, :k] = 1
         points = torch.from_numpy(np.stack([e["points"] for e in examples]).astype(np.float32))
-        return {
+        out = {
             "input_ids": input_ids,
             "labels": labels,
             "attention_mask": attention,
             "points": points,
         }
+        if self.bin_features:
+            slots = torch.zeros((b, n), dtype=torch.long)
+            values = torch.zeros((b, n), dtype=torch.float32)
+            for i, e in enumerate(examples):
+                sl, va = self.bin_slots(e["input_ids"])
+                slots[i, : len(sl)] = torch.tensor(sl)
+                values[i, : len(va)] = torch.tensor(va)
+            out["bin_slots"], out["bin_values"] = slots, values
+        return out
+
+    # -- numeric bin features ------------------------------------------------------------------
+
+    @property
+    def num_bin_slots(self) -> int:
+        """0 (not a bin), 1-3 (a contact position's x, y, z), 4.. (action field 0..D-1)."""
+        return 4 + self.grasp_tokenizer.action_dim
+
+    def bin_slots(self, ids: Sequence[int]) -> tuple[list[int], list[float]]:
+        """Each token's bin slot and value in [0, 1] (0 and 0 for other tokens), read off the
+        grammar: positions follow a link token, actions follow <|action_start|>."""
+        if not hasattr(self, "_bin_kind"):
+            i = self.ids
+            self._bin_kind = {**{t: (1, k) for k, t in enumerate(i.pos_bins)},
+                              **{t: (2, k) for k, t in enumerate(i.action_bins)},
+                              **{t: (3, 0) for t in i.links}, i.action_start: (4, 0)}  # fmt: skip
+        n_pos = max(len(self.ids.pos_bins) - 1, 1)
+        n_act = max(len(self.ids.action_bins) - 1, 1)
+        last = self.grasp_tokenizer.action_dim - 1
+        slots, values = [], []
+        pos_count = act_count = 0
+        for t in ids:
+            kind, k = self._bin_kind.get(int(t), (0, 0))
+            if kind == 1:
+                slots.append(1 + min(pos_count, 2))
+                values.append(k / n_pos)
+                pos_count += 1
+                continue
+            if kind == 2:
+                slots.append(4 + min(act_count, last))
+                values.append(k / n_act)
+                act_count += 1
+                continue
+            slots.append(0)
+            values.append(0.0)
+            if kind == 3:
+                pos_count = 0
+            elif kind == 4:
+                act_count = 0
+        return slots, values
 
     # -- decoding -------------------------------------------------------------------------------
 
@@ -411,6 +463,7 @@ class DexterProcessor:
             "with_contacts": self.with_contacts,
             "point_features": self.point_features,
             "retrieval": self.retrieval is not None,
+            "bin_features": self.bin_features,
             "spec_version": self.spec.version,
         }
 
@@ -449,7 +502,48 @@ class DexterProcessor:
             with_contacts=bool(cfg.get("with_contacts", True)),
             point_features=str(cfg.get("point_features", "xyz")),
             retrieval=RetrievalIndex.load(d) if cfg.get("retrieval") else None,
+            bin_features=bool(cfg.get("bin_features", False)),
         )
+
+
+class BinSlotTracker:
+    """Bin slots and values of tokens fed one step at a time to ``batch`` rows (decoding)."""
+
+    def __init__(self, processor: DexterProcessor, batch: int, prefix: Sequence[int] = ()) -> None:
+        ids = processor.ids
+        v = processor.vocab_size
+        self.kind = torch.zeros(v, dtype=torch.long)  # 1 pos bin, 2 action bin, 3 link, 4 act start
+        self.index = torch.zeros(v, dtype=torch.long)
+        self.kind[list(ids.pos_bins)] = 1
+        self.index[list(ids.pos_bins)] = torch.arange(len(ids.pos_bins))
+        self.kind[list(ids.action_bins)] = 2
+        self.index[list(ids.action_bins)] = torch.arange(len(ids.action_bins))
+        self.kind[list(ids.links)] = 3
+        self.kind[ids.action_start] = 4
+        self.n_pos = max(len(ids.pos_bins) - 1, 1)
+        self.n_act = max(len(ids.action_bins) - 1, 1)
+        self.last = processor.grasp_tokenizer.action_dim - 1
+        self.pos_count = torch.zeros(batch, dtype=torch.long)
+        self.act_count = torch.zeros(batch, dtype=torch.long)
+        for t in prefix:  # the prompt and any forced head, shared by every row
+            self.step(torch.full((batch,), int(t), dtype=torch.long))
+
+    def step(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) token ids → their (B,) slots and (B,) values; advances the rows' counters."""
+        tokens = tokens.long().cpu()
+        k = self.kind[tokens]
+        slots = torch.zeros_like(tokens)
+        values = torch.zeros(tokens.shape, dtype=torch.float32)
+        pos, act = k == 1, k == 2
+        slots[pos] = 1 + self.pos_count[pos].clamp(max=2)
+        values[pos] = self.index[tokens[pos]].float() / self.n_pos
+        slots[act] = 4 + self.act_count[act].clamp(max=self.last)
+        values[act] = self.index[tokens[act]].float() / self.n_act
+        self.pos_count[pos] += 1
+        self.pos_count[k == 3] = 0
+        self.act_count[act] += 1
+        self.act_count[k == 4] = 0
+        return slots, values
 
 
 def fit_grasp_tokenizer(

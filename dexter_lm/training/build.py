@@ -45,6 +45,7 @@ def build_processor(
         with_contacts=data_cfg.with_contacts,
         point_features="xyz_normal" if model_cfg.point_normals else "xyz",
         retrieval=build_index(records, objects) if model_cfg.retrieval else None,
+        bin_features=model_cfg.numeric_bins,
     )
 
 
@@ -113,6 +114,7 @@ def model_config(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterCo
         point_config=model_cfg.point_config(),
         text_config=text,
         vision_pad_token_id=processor.vision_pad_id,
+        num_bin_slots=processor.num_bin_slots if processor.bin_features else 0,
     )
 
 

@@ -56,6 +56,8 @@ class ModelConfig:
     point_normals: bool = False
     # retrieval in context: the prompt shows a grasp of the training object nearest in shape
     retrieval: bool = False
+    # numbers as numbers: bin tokens' embeddings also carry their value and slot
+    numeric_bins: bool = False
 
     def __post_init__(self) -> None:
         for name in (
