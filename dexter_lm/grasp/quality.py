@@ -15,7 +15,10 @@ reject for penetration. The evaluator (``eval.metrics``) reports the same functi
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
+from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
 from dexter_lm.grasp.constants import FRICTION, PENETRATION_CAP, Q1_CONTACT_DISTANCE
@@ -53,24 +56,69 @@ def q1_bench_metric(
 
 
 def _wrench_ball(levers: np.ndarray, normals: np.ndarray, mu: float, edges: int) -> float:
-    wrenches = []
-    for p, n in zip(levers, normals):
-        n = n / np.linalg.norm(n)
-        t1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(n, t1)
-        for k in range(edges):
-            a = 2 * np.pi * k / edges
-            f = n + mu * (np.cos(a) * t1 + np.sin(a) * t2)
-            wrenches.append(np.concatenate([f, np.cross(p, f)]))
+    wrenches = contact_wrenches(levers, normals, mu, edges)
+    if _origin_outside(wrenches):
+        return 0.0  # what the hull would say, without the hull (the costly part in 6-D)
     try:
-        hull = ConvexHull(np.asarray(wrenches))
+        hull = ConvexHull(wrenches)
     except (QhullError, ValueError):
         return 0.0
     offsets = hull.equations[:, 6]  # normal·x + offset <= 0 inside: distance of origin = -offset
     if np.any(offsets > 0):
         return 0.0
     return float(np.min(-offsets))
+
+
+@functools.cache
+def _edge_angles(edges: int) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of the friction cone's edge angles, each computed as a scalar (so the
+    wrenches are bit for bit those of a per-edge loop)."""
+    angles = [2 * np.pi * k / edges for k in range(edges)]
+    return np.array([np.cos(a) for a in angles]), np.array([np.sin(a) for a in angles])
+
+
+def contact_wrenches(
+    levers: np.ndarray, normals: np.ndarray, mu: float = FRICTION, edges: int = Q1_EDGES
+) -> np.ndarray:
+    """(C, 3) lever arms and (C, 3) normals → (C·edges, 6) wrenches of the linearised friction
+    cones (force, torque), contact by contact, edge by edge."""
+    levers = np.asarray(levers, np.float64)
+    n = np.empty((len(levers), 3))
+    t1 = np.empty((len(levers), 3))
+    for i, normal in enumerate(np.asarray(normals, np.float64)):
+        n[i] = normal / np.linalg.norm(normal)
+        t = np.cross(n[i], [1.0, 0, 0] if abs(n[i, 0]) < 0.9 else [0, 1.0, 0])
+        t1[i] = t / np.linalg.norm(t)
+    t2 = np.cross(n, t1)
+    cos, sin = _edge_angles(edges)
+    forces = n[:, None] + mu * (cos[None, :, None] * t1[:, None] + sin[None, :, None] * t2[:, None])
+    torques = np.cross(levers[:, None], forces)
+    return np.concatenate([forces, torques], axis=2).reshape(-1, 6)
+
+
+# how far (in wrench units, forces of about 1) a separating direction must keep every wrench
+# from the origin before the hull is skipped: far above the hull's rounding, so the skip
+# changes no score
+_SEPARATION = 1e-6
+
+
+def _origin_outside(wrenches: np.ndarray) -> bool:
+    """Whether some direction u has u·w < 0 for every wrench w with a margin: then the origin
+    lies outside their hull and Q1 is 0. A small linear program (max t: W u + t <= 0,
+    |u|_inf <= 1), far cheaper than the 6-D hull; most grasps that drop are such cases."""
+    if len(wrenches) == 0:
+        return True
+    res = linprog(
+        np.r_[np.zeros(6), -1.0],
+        A_ub=np.c_[wrenches, np.ones(len(wrenches))],
+        b_ub=np.zeros(len(wrenches)),
+        bounds=[(-1.0, 1.0)] * 6 + [(None, 1.0)],
+        method="highs",
+    )
+    if res.status != 0 or res.x is None:
+        return False
+    # trust the certificate, not the solver's status: the direction itself must separate
+    return bool(np.max(wrenches @ res.x[:6]) < -_SEPARATION)
 
 
 def grasp_scores(

@@ -129,27 +129,47 @@ class HandObjectProximity:
         self_pen = np.zeros(n)
         self_link = np.zeros((n, nl))
         m, d, role = self.model, self.data, self._geom_role
+        # the contact lists of all poses gathered as arrays and reduced in one pass: a Python
+        # object per contact, or numpy calls per pose, cost more than the collision itself
+        poses, geom1, geom2, c_dist, frame, pos = [], [], [], [], [], []
         for i in range(n):
             d.qpos[:] = qpos[i]
             mujoco.mj_kinematics(m, d)
             mujoco.mj_collision(m, d)
-            for c in d.contact[: d.ncon]:
-                r1, r2 = role[c.geom1], role[c.geom2]
-                if r1 >= 0 and r2 >= 0:
-                    self_pen[i] = max(self_pen[i], -c.dist)
-                    self_link[i, r1] = max(self_link[i, r1], -c.dist)
-                    self_link[i, r2] = max(self_link[i, r2], -c.dist)
-                    continue
-                if r1 == -2 and r2 >= 0:
-                    link, sign = r2, -1.0  # frame normal points geom1 (object) → geom2 (hand)
-                elif r2 == -2 and r1 >= 0:
-                    link, sign = r1, 1.0
-                else:
-                    continue
-                if c.dist < dist[i, link]:
-                    n_hand_to_obj = sign * c.frame[:3]
-                    dist[i, link] = c.dist
-                    # contact pos is the midpoint of the two witness points
-                    point[i, link] = c.pos + n_hand_to_obj * c.dist / 2.0
-                    normal[i, link] = n_hand_to_obj
+            if d.ncon:
+                con = d.contact
+                poses.append(np.full(d.ncon, i))
+                geom1.append(con.geom1.copy())
+                geom2.append(con.geom2.copy())
+                c_dist.append(con.dist.copy())
+                frame.append(con.frame[:, :3].copy())
+                pos.append(con.pos.copy())
+        if not poses:
+            return ProximityResult(dist, point, normal, self_pen, self_link)
+        pose = np.concatenate(poses)
+        r1, r2 = role[np.concatenate(geom1)], role[np.concatenate(geom2)]
+        c_dist, frame, pos = np.concatenate(c_dist), np.concatenate(frame), np.concatenate(pos)
+        hand_hand = (r1 >= 0) & (r2 >= 0)
+        if hand_hand.any():
+            depth = -c_dist[hand_hand]
+            at = pose[hand_hand]
+            np.maximum.at(self_pen, at, depth)
+            np.maximum.at(self_link, (at, r1[hand_hand]), depth)
+            np.maximum.at(self_link, (at, r2[hand_hand]), depth)
+        obj_first = (r1 == -2) & (r2 >= 0)  # frame normal points geom1 (object) → geom2 (hand)
+        k = np.flatnonzero(obj_first | ((r2 == -2) & (r1 >= 0)))
+        if len(k):
+            link = np.where(obj_first[k], r2[k], r1[k])
+            # per pose and link the closest contact, the first listed where several are as close
+            order = np.lexsort((k, c_dist[k], link, pose[k]))
+            key = pose[k][order] * len(CONTACT_LINKS) + link[order]
+            first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+            best = k[order[first]]
+            at, links = pose[best], link[order[first]]
+            sign = np.where(obj_first[best], -1.0, 1.0)[:, None]
+            n_hand_to_obj = sign * frame[best]
+            dist[at, links] = c_dist[best]
+            # contact pos is the midpoint of the two witness points
+            point[at, links] = pos[best] + n_hand_to_obj * c_dist[best, None] / 2.0
+            normal[at, links] = n_hand_to_obj
         return ProximityResult(dist, point, normal, self_pen, self_link)

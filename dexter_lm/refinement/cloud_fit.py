@@ -155,9 +155,10 @@ def cloud_fit(
         # touch: each wanted link's closest point onto the surface
         link_sd = torch.where(onehot[None], sd[..., None].abs(), big).amin(1)  # (B, L)
         e_touch = (link_sd * want).sum(1)
-        # contact: wanted link with a point → link surface to that point
-        dpt = (pts[:, :, None, :] - target[:, None, :, :]).norm(dim=-1)  # (B, P, L)
-        link_pt = torch.where(onehot[None], dpt, big).amin(1)
+        # contact: wanted link with a point → link surface to that point (each surface sample
+        # against its own link's point only: the others are masked out below anyway)
+        dpt = (pts - target[:, owner]).norm(dim=-1)  # (B, P)
+        link_pt = torch.where(onehot[None], dpt[..., None], big).amin(1)
         e_contact = (torch.where(has_point, link_pt, 0.0) * weight).sum(1)
         e_pen = torch.relu(-sd - cfg.penetration_tolerance).sum(1)
         e_pen = e_pen + torch.relu(-sd_in - cfg.penetration_tolerance).sum(1)

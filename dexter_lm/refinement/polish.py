@@ -14,7 +14,7 @@ import numpy as np
 from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.rotation import quat_to_matrix
-from dexter_lm.hand.closing import close_fingers
+from dexter_lm.hand.closing import close_fingers_batch
 from dexter_lm.hand.placement import PALM_FACE
 from dexter_lm.refinement.config import RefineConfig
 from dexter_lm.refinement.geometry import moved, nearest_template
@@ -47,7 +47,7 @@ def polish(cfg: RefineConfig, qpos: np.ndarray, proximity) -> tuple[np.ndarray, 
             clear = trials[depth <= cfg.settle_penetration]
             if len(clear) == 0:
                 break
-            grasps = np.stack([close_fingers(trial, every, proximity) for trial in clear])
+            grasps = close_fingers_batch(clear, [every] * len(clear), proximity)
             got = grasp_scores(grasps, proximity)
             top = int(np.argmax(got))
             if got[top] <= here:

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from dexter_lm.hand.closing import FINGER_JOINTS, FINGER_LINKS, close_fingers
+from dexter_lm.hand.closing import FINGER_JOINTS, FINGER_LINKS, close_fingers_batch
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
 from dexter_lm.hand.surface import link_point_distance
 from dexter_lm.refinement.config import RefineConfig
@@ -39,6 +39,7 @@ def settle(
     out = np.array(qpos, dtype=np.float64, copy=True)
     if steer is not None and len(steer) != len(out):
         raise ValueError(f"steer: {len(steer)} lists for {len(out)} grasps")
+    closing = []
     for b, q in enumerate(out):
         nearest, every = nearest_template(q)
         targets = [
@@ -53,8 +54,10 @@ def settle(
             q = _open_and_back_out(cfg, q, backed, proximity, nearest)
         else:
             q = backed
-        out[b] = close_fingers(q, every, proximity)
-    return out
+        out[b] = q
+        closing.append(every)
+    # every grasp's fingers closed together: one proximity query per closing step
+    return close_fingers_batch(out, closing, proximity) if len(out) else out
 
 
 def _penetration(cfg: RefineConfig, q: np.ndarray, proximity):
