@@ -50,16 +50,19 @@ def test_spec_layouts_agree_with_joint_names():
     assert list(SPEC.layout("dexonomy29").fields) == pose + [
         menagerie_joint_name(j) for j in JOINTS
     ]
+    # anchored: orientation and joints first, the palm-position residual (rx, ry, rz) last
+    assert list(SPEC.layout("anchored29").fields) == pose[3:] + list(JOINTS) + ["rx", "ry", "rz"]
     assert {name: lay.dim for name, lay in SPEC.layouts.items()} == {
         "dexter29": 29,
         "dexgys28": 28,
         "dexonomy29": 29,
+        "anchored29": 29,
     }
 
 
 def test_spec_special_tokens_fixed_order_and_unique():
     tokens = SPEC.special_tokens()
-    assert SPEC.version == 1
+    assert SPEC.version == 2 and SPEC.reads == (1, 2)  # version 2 added a layout only
     assert len(tokens) == len(set(tokens)) == 3 + 3 + 4 + 23 + 256 + 256
     assert tokens[:10] == [
         "<|im_start|>",
@@ -94,7 +97,7 @@ def _spec_data() -> dict:
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.update(version=2), "spec.version: 2"),
+        (lambda d: d.update(version=3), "spec.version: 3"),
         (lambda d: d.pop("links"), "spec.links: missing"),
         (lambda d: d["links"].append("rh_palm"), "'rh_palm' listed twice"),
         (lambda d: d["bins"]["action"].update(count=1), "spec.bins.action.count: 1"),
@@ -207,7 +210,7 @@ def test_save_pretrained_round_trip(tmp_path):
     path = TOK.save_pretrained(tmp_path)
     assert path == tmp_path / "grasp_tokenizer.json"
     data = json.loads(path.read_text())
-    assert data["spec_version"] == 1 and data["layout"] == "dexter29"
+    assert data["spec_version"] == 2 and data["layout"] == "dexter29"
     loaded = GraspTokenizer.from_pretrained(tmp_path)
     rng = np.random.default_rng(3)
     actions = rng.normal(size=(64, 29))

@@ -87,11 +87,19 @@ def test_pool_kills_a_hung_worker_after_the_task_timeout():
 
 def test_pool_raises_what_the_task_raised_and_leaves_no_worker():
     me = psutil.Process()
+    before = {c.pid for c in me.children()}  # e.g. a resource tracker an earlier test started
     with pytest.raises(TaskError, match="ValueError: broken input"):
         list(run_tasks(_task, [("raise", "broken input"), ("hang", "")], workers=2,
                        start_method="fork"))  # fmt: skip
-    time.sleep(0.2)
-    assert [c for c in me.children() if c.is_running() and c.status() != "zombie"] == []
+
+    def workers_left() -> list:
+        return [c for c in me.children() if c.pid not in before and c.is_running()
+                and c.status() != psutil.STATUS_ZOMBIE]  # fmt: skip
+
+    deadline = time.monotonic() + 10  # a killed worker may take a moment on a loaded machine
+    while workers_left() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert workers_left() == []
     assert describe_exit(-9) == "killed by SIGKILL" and describe_exit(3) == "exit code 3"
     with pytest.raises(ValueError, match="workers"):
         list(run_tasks(_task, [], workers=0))
