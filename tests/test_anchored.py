@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from dexter_lm.grasp.rotation import axis_angle_to_quat, quat_to_matrix
+from dexter_lm.grasp.rotation import axis_angle_to_quat, matrix_to_quat, quat_to_matrix
 from dexter_lm.hand.anchor import AnchorSolver
 from dexter_lm.hand.model import ShadowHand
 from dexter_lm.hand.names import CONTACT_LINKS
@@ -140,3 +140,51 @@ def test_rotation_augmentation_keeps_contacts_on_the_links(solver, hand):
     assert random_rotation(rng, "none") is None
     z = random_rotation(rng, "z")
     np.testing.assert_allclose(z[2], [0, 0, 1], atol=1e-12)
+
+
+def test_rotation_solve_puts_the_points_on_their_links(solver, hand):
+    q = _poses(12, 11, hand)
+    # the grasp middle at the origin, as for a grasp around an object's centre
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    contacts = _surface_contacts(q, solver, LINKS, 12)
+    anchors = [[(CONTACT_LINKS.index(link), p) for link, p in row] for row in contacts]
+    got = solver.rotation(q[:, 7:], anchors)
+    # a point may slide over its link's surface, so the turn is not unique; but the solved
+    # turn (with the position solved for it) puts every point back on its link
+    angle = np.degrees(np.arccos(np.clip((np.einsum("nij,nij->n", got, R) - 1) / 2, -1, 1)))
+    assert np.median(angle) < 30.0, angle  # the poses themselves are turned ~120 deg
+    quat = np.stack([matrix_to_quat(r) for r in got])
+    solved = q.copy()
+    solved[:, 3:7] = quat
+    solved[:, :3] = solver.translation(quat, q[:, 7:], anchors)
+    d = [link_point_distance(solved[i : i + 1], link, p[None], hand=hand)[0]
+         for i, row in enumerate(contacts) for link, p in row]  # fmt: skip
+    assert np.median(d) < 1e-3, np.median(d)
+    # fewer than two points fix no turn: the identity
+    one = solver.rotation(q[:2, 7:], [anchors[0][:1], []])
+    np.testing.assert_array_equal(one, np.broadcast_to(np.eye(3), (2, 3, 3)))
+
+
+def test_solved_layout_writes_joints_then_a_small_turn_and_decodes_exactly(solver, hand):
+    spec = load_spec()
+    layout = spec.layout("solved29")
+    assert layout.decodes_to == "dexter29" and layout.fields[22:26] == ("cw", "cx", "cy", "cz")
+    q = _poses(8, 13, hand)
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    contacts = _surface_contacts(q, solver, LINKS, 14)
+    q[:, :3] += np.random.default_rng(15).normal(scale=0.003, size=(8, 3))
+    enc = AnchoredEncoding(solver, layout="solved29")
+    v = enc.encode(q, contacts)
+    np.testing.assert_array_equal(v[:, :22], q[:, 7:])
+    turn = np.degrees(2 * np.arccos(np.clip(v[:, 22], -1, 1)))
+    own = np.degrees(2 * np.arccos(np.clip(np.abs(q[:, 3]), -1, 1)))
+    assert np.median(turn) < 30.0 < 90.0 < np.median(own), (turn, own)
+    back = enc.decode(v, contacts)
+    np.testing.assert_allclose(back[:, :3], q[:, :3], atol=1e-9)
+    np.testing.assert_allclose(np.abs(np.einsum("ni,ni->n", back[:, 3:7], q[:, 3:7])), 1.0,
+                               atol=1e-9)  # fmt: skip
+    np.testing.assert_array_equal(back[:, 7:], q[:, 7:])
+    with pytest.raises(ValueError, match="not an anchored layout"):
+        AnchoredEncoding(solver, layout="dexter29")

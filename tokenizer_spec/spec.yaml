@@ -2,7 +2,7 @@
 # and the action layouts. Read by dexter_lm.tokenizer.spec.load_spec(); see README.md here.
 # Changing any token, count, order or layout is a new `version` (checkpoints record it).
 # `reads`: older versions whose checkpoints this spec still reads (version 2 only added the
-# anchored29 layout, so version-1 checkpoints load unchanged).
+# anchored29 and solved29 layouts, so version-1 checkpoints load unchanged).
 version: 2
 reads: [1]
 
@@ -92,6 +92,19 @@ layouts:
     fields: [qw, qx, qy, qz,
              FFJ3, FFJ2, FFJ1, FFJ0, MFJ3, MFJ2, MFJ1, MFJ0, RFJ3, RFJ2, RFJ1, RFJ0,
              LFJ4, LFJ3, LFJ2, LFJ1, LFJ0, THJ4, THJ3, THJ2, THJ1, THJ0, rx, ry, rz]
+  solved29:
+    description: >-
+      The solved encoding of a dexter29 grasp, in answer order: the 22 joints, then a
+      correction of the palm orientation (unit quaternion, scalar first) to the rotation that
+      lets the hand with those joints touch the contacts written before it with the links
+      named (dexter_lm.hand.anchor, rigid ICP of the links' surfaces onto the points), then the
+      palm position as a residual in the palm frame (m) as in anchored29. Decoding solves the
+      rotation, then the position, from the decoded contacts and joints by forward
+      kinematics; it reads nothing of the object.
+    decodes_to: dexter29
+    fields: [FFJ3, FFJ2, FFJ1, FFJ0, MFJ3, MFJ2, MFJ1, MFJ0, RFJ3, RFJ2, RFJ1, RFJ0,
+             LFJ4, LFJ3, LFJ2, LFJ1, LFJ0, THJ4, THJ3, THJ2, THJ1, THJ0, cw, cx, cy, cz,
+             rx, ry, rz]
   dexgys28:
     description: >-
       DexGYS: translation (m), axis-angle rotation (rad), 22 joints in the OpenAI model's

@@ -35,6 +35,13 @@ from dexter_lm.hand.names import CONTACT_LINKS
 MIDDLE_LINKS = ("rh_palm", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal",
                 "rh_thdistal")  # fmt: skip
 SOLVE_ROUNDS = 16
+# the rotation solve (:meth:`AnchorSolver.rotation`): seeded starts spread over SO(3), ICP rounds
+# from each, the weight of the prior that the grasp middle sits at the object's centre (it
+# fixes the turn about the line through two contacts), and the fewest contact points to solve
+ROTATION_STARTS = 48
+ROTATION_ROUNDS = 20
+CENTRE_PRIOR = 0.05
+ROTATION_MIN_CONTACTS = 2
 DAMPING = 0.05  # of the normal equations: directions no normal constrains stay put
 MAX_STEP = 0.01  # m per round: a poorly constrained direction must not run away
 
@@ -109,13 +116,24 @@ class HandShapes:
         return out
 
 
+def _starts(count: int) -> np.ndarray:
+    """(count, 3, 3) rotations spread over SO(3), the same on every machine (a seeded draw of
+    unit quaternions; the first is the identity)."""
+    q = np.random.default_rng(20260).normal(size=(count, 4))
+    q[0] = [1.0, 0.0, 0.0, 0.0]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return quat_to_matrix(q).reshape(count, 3, 3)
+
+
 class AnchorSolver:
-    """Builds the kinematics and shapes once; :meth:`translation` solves batches."""
+    """Builds the kinematics and shapes once; :meth:`translation` and :meth:`rotation` solve
+    batches."""
 
     def __init__(self, kinematics: HandKinematics | None = None, hand: ShadowHand | None = None):
         self.kin = kinematics or HandKinematics(dtype=torch.float64)
         self.shapes = HandShapes(hand)
         self._middle = [CONTACT_LINKS.index(n) for n in MIDDLE_LINKS]
+        self._starts = _starts(ROTATION_STARTS)
 
     def link_frames(self, joints: np.ndarray) -> np.ndarray:
         """(N, 22) joints → (N, L, 4, 4) each contact link's frame in the palm frame."""
@@ -190,3 +208,83 @@ class AnchorSolver:
             norm = np.linalg.norm(step, axis=1, keepdims=True)
             t[has] += step * np.minimum(1.0, MAX_STEP / np.maximum(norm, 1e-12))
         return t
+
+    def rotation(
+        self,
+        joints: np.ndarray,
+        contacts: list[list[tuple[int, np.ndarray]]],
+        frames: np.ndarray | None = None,
+        rounds: int = ROTATION_ROUNDS,
+    ) -> np.ndarray:
+        """Palm rotations (N, 3, 3) that let the hand with ``joints`` (N, 22) touch each row's
+        contacts — (contact-link index, point) pairs, in a frame centred on the object — with
+        those links: rigid ICP of the links' surfaces onto the points (each link's closest
+        surface point to its contact, then the best rotation and shift, Kabsch), from
+        :data:`ROTATION_STARTS` fixed starts, the one with the smallest gaps kept. A weak prior
+        puts the grasp middle at the frame's origin (the object's centre), so two contacts fix
+        the turn about their line. A row with fewer than :data:`ROTATION_MIN_CONTACTS`
+        contacts gets the identity. The object's surface is never read."""
+        joints = np.atleast_2d(np.asarray(joints, np.float64))
+        n = len(joints)
+        if len(contacts) != n:
+            raise ValueError(f"contacts: {len(contacts)} lists for {n} poses")
+        out = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        solve = [r for r, cs in enumerate(contacts) if len(cs) >= ROTATION_MIN_CONTACTS]
+        if not solve:
+            return out
+        frames = self.link_frames(joints) if frames is None else frames
+        S = len(self._starts)
+        m = len(solve)
+        rows = np.array([j for j, r in enumerate(solve) for _ in contacts[r]], dtype=np.int64)
+        links = np.array([li for r in solve for li, _ in contacts[r]], dtype=np.int64)
+        points = np.stack([np.asarray(p, np.float64) for r in solve for _, p in contacts[r]])
+        Tl = frames[np.asarray(solve)[rows], links]  # (P, 4, 4) link → palm
+        mid = self.middle(frames[solve])  # (m, 3) palm frame
+        # candidate (row, start) pairs; every contact once per start
+        R = np.broadcast_to(self._starts, (m, S, 3, 3)).copy()
+        centre = np.einsum("pij,pj->pi", Tl[:, :3, :3], self.shapes.centre[links]) + Tl[:, :3, 3]
+        a = np.broadcast_to(centre[:, None], (len(rows), S, 3)).copy()  # (P, S, 3) palm frame
+        count = np.bincount(rows, minlength=m).astype(np.float64)
+        c_mean = np.zeros((m, 3))
+        np.add.at(c_mean, rows, points)
+        c_mean /= count[:, None]
+        a_mean = np.zeros((m, S, 3))
+        np.add.at(a_mean, rows, a)
+        a_mean /= count[:, None, None]
+        t = c_mean[:, None] - np.einsum("msij,msj->msi", R, a_mean)
+        w_sum = count + CENTRE_PRIOR
+        for it in range(rounds + 1):
+            if it:
+                # the contacts in each link's frame, their closest points on the link
+                u = np.einsum("psji,psj->psi", R[rows], points[:, None] - t[rows])  # palm
+                local = np.einsum("pji,psj->psi", Tl[:, :3, :3], u - Tl[:, None, :3, 3])
+                near = np.empty_like(local)
+                for li in np.unique(links):
+                    sel = links == li
+                    near[sel] = self.shapes.closest(int(li), local[sel].reshape(-1, 3)).reshape(
+                        -1, S, 3
+                    )
+                a = np.einsum("pij,psj->psi", Tl[:, :3, :3], near) + Tl[:, None, :3, 3]
+            # weighted Kabsch per candidate: contacts weight 1, the middle → origin prior
+            sa = np.zeros((m, S, 3))
+            np.add.at(sa, rows, a)
+            sa += CENTRE_PRIOR * mid[:, None]
+            sc = np.zeros((m, 3))
+            np.add.at(sc, rows, points)
+            ca, cc = sa / w_sum[:, None, None], sc / w_sum[:, None]
+            H = np.zeros((m, S, 3, 3))
+            np.add.at(H, rows, points[:, None, :, None] * a[:, :, None, :])
+            H -= w_sum[:, None, None, None] * cc[:, None, :, None] * ca[:, :, None, :]
+            U, _, Vt = np.linalg.svd(H)
+            d = np.sign(np.linalg.det(U @ Vt))
+            D = np.broadcast_to(np.eye(3), H.shape).copy()
+            D[..., 2, 2] = d
+            R = U @ D @ Vt
+            t = cc[:, None] - np.einsum("msij,msj->msi", R, ca)
+        resid = points[:, None] - (np.einsum("psij,psj->psi", R[rows], a) + t[rows])
+        cost = np.zeros((m, S))
+        np.add.at(cost, rows, (resid**2).sum(-1))
+        cost += CENTRE_PRIOR * ((np.einsum("msij,mj->msi", R, mid) + t) ** 2).sum(-1)
+        best = np.argmin(cost, axis=1)
+        out[solve] = R[np.arange(m), best]
+        return out

@@ -117,7 +117,7 @@ class DexterProcessor:
                 f"layout: {self.data_layout.name!r} does not start with tx, ty, tz; the "
                 f"processor shifts the translation into the centred frame"
             )
-        self.anchored = AnchoredEncoding() if self.layout.anchored else None
+        self.anchored = AnchoredEncoding(layout=self.layout.name) if self.layout.anchored else None
         s = self.spec
         self.vision_pad_id = self._id(s.vision_pad)
         self.ids = GrammarIds(
@@ -570,5 +570,5 @@ def fit_grasp_tokenizer(
     if spec.layout(layout).anchored:
         if anchored_contacts is None or len(anchored_contacts) != len(a):
             raise ValueError(f"anchored_contacts: layout {layout!r} needs each row's contacts")
-        a = AnchoredEncoding().encode(a, anchored_contacts)
+        a = AnchoredEncoding(layout=layout).encode(a, anchored_contacts)
     return GraspTokenizer.fit(a, p, layout, spec)

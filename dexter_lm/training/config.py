@@ -21,7 +21,7 @@ from dexter_lm.io.atomic import atomic_write_text
 ATTN_IMPLEMENTATIONS = ("sdpa", "eager")
 MIXED_PRECISION = ("no", "bf16", "fp16")
 SCHEDULERS = ("cosine", "linear", "constant")
-ACTION_LAYOUTS = ("dexter29", "anchored29")
+ACTION_LAYOUTS = ("dexter29", "anchored29", "solved29")
 ROTATION_AUGMENT = ("none", "z", "so3")
 
 
@@ -51,6 +51,8 @@ class ModelConfig:
     attn_implementation: str = "sdpa"
     # the action tokens' layout: "dexter29" (the paper's: palm position in the object frame)
     # or "anchored29" (rotation, joints, then the position relative to the written contacts)
+    # or "solved29" (joints, then rotation and position both relative to the pose the written
+    # contacts and joints solve to)
     action_layout: str = "dexter29"
     # the point encoder reads each point's unit surface normal beside its position
     point_normals: bool = False
