@@ -246,6 +246,36 @@ def test_contact_web_on_the_wrap():
         ContactWebBuilder(HandObjectProximity(cylinder_pieces(), margin=0.004), threshold=0.005)
 
 
+def _cylinder_cloud(n: int = 4000) -> np.ndarray:
+    """Points on the side of :func:`cylinder_pieces`' cylinder (radius 2.7 cm)."""
+    rng = np.random.default_rng(0)
+    a, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-0.095, 0.05, n)
+    return np.c_[0.027 * np.cos(a), 0.027 * np.sin(a), z]
+
+
+def test_conversion_prompts_back_its_own_contacts():
+    # a converted grasp, given back as a gripper prompt, steers the links it came from to
+    # where they were: the jaws sit on OP1 and OP2, and the frame's y runs across the fingers
+    # in the order gripper_steering lays them out (index to little along +y in a pad grasp)
+    prox = HandObjectProximity(cylinder_pieces())
+    web = ContactWebBuilder(prox).webs(WRAP_QPOS)[0]
+    pinch, four = convert_grasps(np.stack([WRAP_QPOS, WRAP_QPOS]), ["Palmar Pinch", None],
+                                 prox)  # fmt: skip
+    for conv in (pinch, four):
+        np.testing.assert_allclose(conv.gripper.jaws[0], conv.opposition.op1, atol=1e-12)
+        np.testing.assert_allclose(conv.gripper.jaws[1], conv.opposition.op2, atol=1e-12)
+    y = four.gripper.rotation[:, 1]
+    along = [float(web.contacts[f].point @ y) for f in ("ff", "mf", "rf", "lf")]
+    assert along == sorted(along) and along[-1] - along[0] > 0.03
+    cloud = _cylinder_cloud()
+    steer = dict(gripper_steering(pinch.gripper, cloud, "Palmar Pinch"))
+    assert sorted(steer) == ["rh_ffdistal", "rh_thdistal"]
+    for link, finger in (("rh_thdistal", "th"), ("rh_ffdistal", "ff")):
+        # the cloud point nearest the grasp's own contact (the jaws lie on the surface)
+        near = cloud[np.argmin(np.linalg.norm(cloud - web.contacts[finger].point, axis=1))]
+        np.testing.assert_array_equal(steer[link], near)
+
+
 # -- the gripper table ----------------------------------------------------------------------
 
 
@@ -459,3 +489,35 @@ def test_taxonomy_agreement():
         "converted": False, "within": False, "vf_within": False,
         "reason": "no_reference_contact",
     }  # fmt: skip
+
+
+def test_taxonomy_summary_per_type():
+    from dexter_lm.cli.taxonomy_cmd import _per_type, summary_markdown
+
+    def arm(within, success, fidelity):
+        return {"within": within, "success": success, "type_fidelity": fidelity}
+
+    per_row = [
+        {"grasp_id": "a", "grasp_type": "Tripod", "gripper": arm(True, True, 1.0),
+         "dataset": arm(True, True, 1.0)},
+        {"grasp_id": "b", "grasp_type": "Tripod", "gripper": arm(False, True, None),
+         "dataset": arm(True, False, 0.0)},
+        {"grasp_id": "c", "grasp_type": "Lateral", "gripper": arm(False, False, 0.0),
+         "dataset": arm(True, True, 1.0)},
+    ]  # fmt: skip
+    per_type = _per_type(per_row, ["gripper", "dataset"])
+    assert list(per_type) == ["Lateral", "Tripod"]
+    tripod = per_type["Tripod"]
+    assert tripod["n"] == 2 and tripod["gripper_within"] == 0.5
+    assert tripod["gripper_type_fidelity"] == 1.0  # a grasp without a value is not counted
+    assert tripod["dataset_success"] == 0.5
+    arms = {a: {"within": 0.5, "vf_within": 0.25, "converted": 1.0, "angle_deg_median": 12.0,
+                "centre_cm_median": 0.5, "success_force": 0.75, "type_fidelity": None,
+                "naturalness": 0.9} for a in ("gripper", "dataset")}  # fmt: skip
+    report = {"split": "unseen_obj", "rows": 3, "model": "m", "type_phrase": False,
+              "thresholds": {"angle_deg": 15.0, "centre_cm": 1.5}, "arms": arms,
+              "per_type": per_type}  # fmt: skip
+    text = summary_markdown(report)
+    assert "| gripper | 50.0 % | 25.0 % | 100.0 % | 12.00 | 0.50 | 75.0 % | – | 0.90 |" in text
+    assert "| Tripod | 2 | 50.0 % / 100.0 % | 100.0 % / 50.0 % |" in text
+    assert "≤ 15° from the prompting gripper's closing axis" in text
