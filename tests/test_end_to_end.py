@@ -181,3 +181,41 @@ def test_demo_with_a_wrong_model_dir_says_so(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["demo", "--model", str(tmp_path / "empty"), "--out", str(tmp_path / "d")]) == 2
     assert "no DextER model" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_path, capsys):
+    """Stage 5: a tiny model in the solved layout trains, samples, is probed, and its probe
+    becomes a row of a docs page's ablation table."""
+    tiny = str(REPO / "configs" / "tiny.yaml")
+    run = tmp_path / "solved"
+    assert main(["train", "--config", tiny, "--data", str(data / "dataset"), "--output-dir",
+                 str(run), "--no-progress", "model.action_layout=solved29",
+                 "data.position_dropout=0.0", "train.bin_label_sigma=1.0"]) == 0  # fmt: skip
+    splits = load_grasp_dataset(data / "dataset")[0]
+    split = next(s for s in ("seen_val", "unseen_obj", "train") if len(splits.get(s, [])) > 0)
+    out = tmp_path / "probe_solved"
+    assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                 str(out), "--splits", split, "--rows", "1", "--tf-rows", "2",
+                 "--workers", "1"]) == 0  # fmt: skip
+    probe = json.loads((out / "probe.json").read_text())
+    tf = probe["splits"][split]["teacher_forced"]
+    sampled = probe["splits"][split]["sampled"]
+    assert tf["n"] == 2 and sampled["n"] == 1 and sampled["parse_rate"] == 1.0
+    assert np.isfinite(tf["palm_translation_mm_median"]) and sampled["success_raw"] in (0.0, 1.0)
+    doc = tmp_path / "model.md"
+    from dexter_lm.cli.probe_table import TABLE_BEGIN, TABLE_END
+
+    doc.write_text(f"# page\n\n{TABLE_BEGIN}\nold\n{TABLE_END}\n\nafter\n")
+    capsys.readouterr()
+    assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc)]) == 0
+    text = doc.read_text()
+    assert "old" not in text and text.endswith("after\n")
+    row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
+    assert "| solved29, bin label sigma 1, position dropout 0 | 6 |" in row, row
+    assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
+    # bad input: no markers, no such probe
+    (tmp_path / "plain.md").write_text("# no markers\n")
+    assert main(["probe", "--compare", str(out / "probe.json"), "--docs",
+                 str(tmp_path / "plain.md")]) == 2  # fmt: skip
+    assert "no ablation markers" in capsys.readouterr().err

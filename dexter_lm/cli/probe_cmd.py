@@ -17,15 +17,20 @@ unseen_obj), so that every change to the model is measured the same way before a
 Writes OUT/probe.json and the judged grasps under OUT/<split>/. The same --rows, --tf-rows and
 --seed pick the same rows for every model.
 
-Example:
+--compare A/probe.json B/probe.json ... prints the probes side by side with the design each
+model was trained with (from its run config); with --docs FILE it also rewrites the ablation
+table between FILE's markers (docs/model.md), so the table's figures come from the probes.
+
+Examples:
   dexter probe --model runs/model --data runs/data/dataset --out runs/probe_model
+  dexter probe --compare runs/probe_*/probe.json --docs docs/model.md
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
-    parser.add_argument("--data", type=Path, required=True, help="dataset folder")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--data", type=Path, default=None, help="dataset folder (required)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (required)")
     parser.add_argument("--splits", default="seen_val,unseen_obj", help="comma-separated")
     parser.add_argument("--rows", type=int, default=24, help="sampled rows per split")
     parser.add_argument("--tf-rows", type=int, default=64, help="teacher-forced rows per split")
@@ -40,9 +45,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--position-temperature", type=float, default=None,
         help="temperature of the contact position bins alone (default: 1; 0: greedy)",
     )  # fmt: skip
+    parser.add_argument(
+        "--compare", type=Path, nargs="+", default=None, metavar="PROBE_JSON",
+        help="tabulate earlier probes side by side instead of probing",
+    )  # fmt: skip
+    parser.add_argument(
+        "--docs", type=Path, default=None,
+        help="with --compare: rewrite the ablation table between this file's markers",
+    )  # fmt: skip
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from dexter_lm.cli.probe_table import ablation_table, write_table
+
+    table = ablation_table(args.compare)
+    print(table, end="")
+    if args.docs is not None:
+        write_table(args.docs, table)
+        print(f"wrote the ablation table into {args.docs}")
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.compare:
+        for p in args.compare:
+            if not p.is_file():
+                raise ValueError(f"--compare: {str(p)!r} not found")
+        return _compare(args)
+    if args.docs is not None:
+        raise ValueError("--docs: only with --compare")
+    if args.data is None or args.out is None:
+        raise ValueError("--data and --out are required (or --compare PROBE_JSON ...)")
     for name in ("rows", "tf_rows", "workers"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")

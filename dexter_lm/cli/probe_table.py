@@ -1,0 +1,107 @@
+"""The ablation table of ``dexter probe --compare``: probe results side by side, with the design
+each probed model was trained with (read from its run config), written into a docs page
+between two marker comments so that the figures come from the probes, never typed by hand."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+
+from dexter_lm.io.atomic import atomic_write_text
+
+TABLE_BEGIN = "<!-- dexter probe: ablation (written by `dexter probe --compare ... --docs`) -->"
+TABLE_END = "<!-- end of ablation -->"
+
+# the training options that tell the designs apart, with their defaults (not shown); the layout
+# is always shown
+DESIGN_KEYS = (
+    ("model", "action_layout", None),
+    ("train", "bin_label_sigma", 0.0),
+    ("data", "position_dropout", 0.5),
+    ("data", "rotation_augment", "none"),
+    ("data", "with_contacts", True),
+    ("model", "point_normals", False),
+    ("model", "retrieval", False),
+    ("model", "numeric_bins", False),
+)
+
+
+def _load(path: Path) -> dict:
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"--compare: {str(path)!r} is not a probe.json ({e})") from None
+    if "splits" not in data or "model" not in data:
+        raise ValueError(f"--compare: {str(path)!r} is not a probe.json (no splits/model)")
+    return data
+
+
+def design(model_dir: str | Path) -> tuple[str, int | None]:
+    """A model's design in words (the options that differ from the paper's format) and its
+    training steps, from the run config saved with it."""
+    cfg_path = Path(model_dir) / "run_config.yaml"
+    if not cfg_path.is_file():
+        return "?", None
+    cfg = yaml.safe_load(cfg_path.read_text(encoding="utf-8")) or {}
+    parts = []
+    for section, key, off in DESIGN_KEYS:
+        value = (cfg.get(section) or {}).get(key)
+        if key == "action_layout":
+            value = value or "dexter29"
+        if value is None or value == off:
+            continue
+        if key == "action_layout":
+            parts.append(str(value))
+        elif key == "with_contacts":
+            parts.append("w/o ER")
+        elif isinstance(value, bool):
+            parts.append(key.replace("_", " "))
+        else:
+            parts.append(f"{key.replace('_', ' ')} {value:g}" if isinstance(value, float)
+                         else f"{key.replace('_', ' ')} {value}")  # fmt: skip
+    steps = (cfg.get("train") or {}).get("steps")
+    return ", ".join(parts), steps
+
+
+def _mm(v) -> str:
+    return "–" if v is None else f"{v:.1f}"
+
+
+def ablation_table(paths: list[Path]) -> str:
+    """Markdown: one row per probe and split."""
+    lines = [
+        "| probe | design | steps | split | TF palm mm | TF rot deg | TF joints rad | "
+        "TF contact mm | nearest mm | nearest deg | raw success |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for path in paths:
+        data = _load(path)
+        what, steps = design(data["model"])
+        for split, s in data["splits"].items():
+            tf, sm = s["teacher_forced"], s["sampled"]
+            ok = sm.get("success_raw")
+            raw = "–" if ok is None else f"{100 * ok:.0f} % of {sm['n']}"
+            lines.append(
+                f"| {Path(path).parent.name} | {what} | {steps or '?'} | {split} "
+                f"| {_mm(tf['palm_translation_mm_median'])} "
+                f"| {tf['palm_rotation_deg_median']:.1f} | {tf['joints_rad_mean']:.3f} "
+                f"| {_mm(tf.get('contact_position_mm_median'))} "
+                f"| {_mm(sm.get('nearest_translation_mm_median'))} "
+                f"| {_mm(sm.get('nearest_rotation_deg_median'))} | {raw} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_table(doc: Path, table: str) -> None:
+    """Replace the ablation block of ``doc`` (between the two markers)."""
+    doc = Path(doc)
+    if not doc.is_file():
+        raise ValueError(f"--docs: {str(doc)!r} not found")
+    text = doc.read_text(encoding="utf-8")
+    if TABLE_BEGIN not in text or TABLE_END not in text:
+        raise ValueError(f"--docs: {str(doc)!r} has no ablation markers ({TABLE_BEGIN!r})")
+    head, rest = text.split(TABLE_BEGIN, 1)
+    _, tail = rest.split(TABLE_END, 1)
+    atomic_write_text(doc, f"{head}{TABLE_BEGIN}\n{table}{TABLE_END}{tail}")
