@@ -16,10 +16,18 @@ waits on the pipes and the processes together, so it always knows which task a w
   raises ``KeyboardInterrupt`` (with ``Pool`` the first Ctrl-C killed the workers, which were
   replaced, and the parent kept waiting). Workers also exit by themselves when the parent
   dies, so nothing is left running.
+
+The same tasks can run on a Ray cluster instead (:class:`Backend` ``ray``, in
+:mod:`dexter_lm.parallel_ray`): one Ray actor per worker, with the same guarantees (a dead
+actor's task runs again on a fresh one, ``retries`` times, then :class:`TaskFailed`; a task past
+``task_timeout`` has its actor killed; the task function's own exception is raised). A command
+picks the backend with ``--backend`` or, for code that passes no backend, :func:`use_backend`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import logging
 import multiprocessing as mp
 import os
@@ -32,26 +40,89 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from dexter_lm.parallel_outcomes import BackendError, TaskError, TaskFailed, WorkerLost
+
 POLL_S = 1.0  # how often an idle worker checks that its parent is still alive
 logger = logging.getLogger(__name__)  # unconfigured, its warnings go to stderr
 
 
+BACKENDS = ("local", "ray")
+
+
 @dataclass(frozen=True)
-class TaskFailed:
-    """A task that got no result: ``reason`` is ``worker_lost`` or ``timeout``."""
+class Backend:
+    """Where tasks run: ``local`` (worker processes on this machine) or ``ray`` (Ray actors:
+    a Ray instance started here, or the cluster at ``address``, e.g. ``auto`` or
+    ``ray://head:10001``)."""
 
-    reason: str
-    message: str
-    attempts: int
+    name: str = "local"
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.name not in BACKENDS:
+            raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {self.name!r}")
+        if self.address is not None and self.name != "ray":
+            raise ValueError("address: only the ray backend connects to an address")
+
+    @property
+    def label(self) -> str:
+        return self.name if self.address is None else f"{self.name} ({self.address})"
+
+    def check(self) -> Backend:
+        """``self``, once it is known to be usable here (ray installed): commands check this
+        with their arguments, before any work."""
+        if self.name == "ray" and importlib.util.find_spec("ray") is None:
+            raise BackendError(
+                "--backend ray: ray is not installed; install it with pip install "
+                "'dexter-lm[ray]' (or pip install ray)"
+            )
+        return self
 
 
-class TaskError(RuntimeError):
-    """The task function raised in a worker; the message holds the worker's traceback."""
+_DEFAULT = [Backend()]
 
 
-class WorkerLost(RuntimeError):
-    """A task whose worker died (or hung) on every attempt, for callers that cannot go on
-    without its result; the CLI reports it as a message, not as a bug."""
+def add_backend_arguments(parser) -> None:
+    """``--backend`` and ``--address`` for a command whose workers may run on Ray."""
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="where the workers run: local processes (default) or Ray actors, on a Ray "
+        "instance started here or on the cluster at --address (needs pip install "
+        "'dexter-lm[ray]'; docs/scale.md)",
+    )
+    parser.add_argument(
+        "--address",
+        default=None,
+        metavar="ADDR",
+        help="with --backend ray: the Ray cluster to join ('auto' on one of its nodes, "
+        "ray://HEAD:10001 from outside); default: start Ray on this machine",
+    )
+
+
+def backend_from_args(args) -> Backend:
+    """The :class:`Backend` of parsed ``--backend``/``--address``, checked (ray installed)."""
+    if args.address is not None and args.backend != "ray":
+        raise ValueError("--address: only with --backend ray")
+    return Backend(args.backend, args.address).check()
+
+
+def default_backend() -> Backend:
+    """The backend :func:`run_tasks` uses when given none (``local`` unless a caller chose
+    another with :func:`use_backend`)."""
+    return _DEFAULT[-1]
+
+
+@contextlib.contextmanager
+def use_backend(backend: Backend) -> Iterator[Backend]:
+    """Run every :func:`run_tasks` inside the block that names no backend on ``backend``
+    (how ``dexter results`` sends all its evaluations to Ray)."""
+    _DEFAULT.append(backend)
+    try:
+        yield backend
+    finally:
+        _DEFAULT.pop()
 
 
 def raise_lost(result: Any, what: str) -> Any:
@@ -120,9 +191,11 @@ def run_tasks(
     start_method: str | None = None,
     task_timeout: float | None = None,
     retries: int = 1,
+    backend: Backend | None = None,
 ) -> Iterator[tuple[int, Any]]:
-    """Run ``fn(task)`` for every task in ``workers`` processes; yield ``(index, result)`` in
-    completion order, where ``result`` is ``fn``'s return value or a :class:`TaskFailed`.
+    """Run ``fn(task)`` for every task in ``workers`` processes (or Ray actors, see
+    :class:`Backend`); yield ``(index, result)`` in completion order, where ``result`` is
+    ``fn``'s return value or a :class:`TaskFailed`.
 
     ``fn`` and ``initializer`` must be importable module-level functions (they are sent to
     spawned workers). Closing the generator early ends the workers.
@@ -133,6 +206,16 @@ def run_tasks(
         raise ValueError(f"retries: must be >= 0, got {retries}")
     if task_timeout is not None and not task_timeout > 0:
         raise ValueError(f"task_timeout: must be > 0, got {task_timeout}")
+    backend = (backend or default_backend()).check()
+    if backend.name == "ray":
+        # ray is an optional dependency (the .[ray] extra): imported only when asked for
+        from dexter_lm.parallel_ray import run_tasks_ray
+
+        yield from run_tasks_ray(
+            fn, tasks, workers=workers, initializer=initializer, initargs=initargs,
+            task_timeout=task_timeout, retries=retries, address=backend.address,
+        )  # fmt: skip
+        return
     ctx = mp.get_context(start_method) if start_method else mp.get_context()
     queue: deque[tuple[int, Any, int]] = deque((i, t, 0) for i, t in enumerate(tasks))
     slots: list[_Slot] = []

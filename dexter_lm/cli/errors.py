@@ -14,7 +14,7 @@ import errno
 import pickle
 import zipfile
 
-from dexter_lm.parallel import WorkerLost
+from dexter_lm.parallel import BackendError, WorkerLost
 
 # format errors of libraries that read user files, by class name (importing each library just
 # to name its exception class would slow every command down)
@@ -41,7 +41,7 @@ def user_message(err: BaseException) -> str | None:
         return str(err)
     if isinstance(err, OSError):
         return _os_message(err)
-    if isinstance(err, WorkerLost):
+    if isinstance(err, (WorkerLost, BackendError)):
         return str(err)
     if isinstance(err, MemoryError):
         return (

@@ -1,0 +1,229 @@
+"""The Ray backend of :func:`dexter_lm.parallel.run_tasks`: the same tasks on Ray actors.
+
+Each worker is a Ray actor (one process holding one CPU) that runs the initializer once and
+then one task at a time, so a worker keeps what it built (compiled scenes, synthesizers)
+across tasks exactly as a local worker does. The driver hands out tasks, waits on their
+results and watches the actors:
+
+- an actor that dies (its process killed, the node lost, out of memory) fails its pending
+  result with Ray's actor error; its task runs again on a fresh actor, ``retries`` times, then
+  becomes :class:`~dexter_lm.parallel.TaskFailed` (``worker_lost``). Ray's own task and actor
+  retries are off, so a task never runs twice behind the driver's back: a result is counted
+  once, when the driver receives it, and a task whose actor died is counted only when it
+  comes back from its new actor;
+- a task past ``task_timeout`` has its actor killed (reason ``timeout``);
+- an exception raised by the task function is raised in the driver as
+  :class:`~dexter_lm.parallel.TaskError`, as with the local pool; so is a worker that cannot
+  start (its initializer raised, or the task function does not import on that node), which a
+  fresh worker would repeat.
+
+Without an address a Ray instance is started on this machine (as many CPUs as workers, at
+least the machine's cores; its workers see the driver's module path and run at its
+priority, like the local pool's) and kept for the rest of the process, so a command that
+runs many evaluations starts Ray once; with one (``auto`` on a cluster node,
+``ray://head:10001`` from outside) the driver joins that cluster. Every node must have the
+project installed and see the same paths for meshes and outputs (docs/scale.md).
+
+This module imports ray at the top: it is imported only when the ray backend is asked for.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import ray
+from ray.exceptions import GetTimeoutError, RayActorError, WorkerCrashedError
+
+from dexter_lm.parallel_outcomes import BackendError, TaskError, TaskFailed
+
+logger = logging.getLogger("dexter_lm.parallel")  # the local pool's: warnings read the same
+
+
+class _Worker:
+    """One worker: the initializer once, then ``fn`` per task; replies carry the process id
+    and whether ``fn`` returned or raised (a raise is the caller's error, not a lost worker)."""
+
+    def __init__(self, fn: Callable[[Any], Any], initializer, initargs: tuple) -> None:
+        self.fn = fn
+        if initializer is not None:
+            initializer(*initargs)
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def run(self, task: Any) -> tuple[bool, Any]:
+        try:
+            return True, self.fn(task)
+        except BaseException as err:  # noqa: BLE001 - sent to the driver, which raises it
+            return False, f"{type(err).__name__}: {err}\n{traceback.format_exc()}"
+
+
+_Actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_Worker)
+
+
+def connect(address: str | None, workers: int) -> None:
+    """Join the cluster at ``address``, or start a Ray instance here; nothing if this process
+    is connected already (a caller, or a test, may have started Ray itself)."""
+    if ray.is_initialized():
+        return
+    try:
+        if address is None:
+            # the workers import what the driver imports, as the local pool's spawned
+            # processes do (the driver's module search path, not only the installed packages),
+            # and run at its priority, as local workers do (Ray's default niceness is 15)
+            path = os.pathsep.join(p for p in sys.path if p)
+            ray.init(
+                num_cpus=max(workers, os.cpu_count() or 1),
+                include_dashboard=False,
+                configure_logging=False,
+                runtime_env={"env_vars": {"PYTHONPATH": path}},
+                _system_config={"worker_niceness": 0},
+            )
+        else:
+            ray.init(address=address, configure_logging=False)
+    except Exception as err:  # Ray raises plain Exceptions for a node that did not start
+        where = f"the Ray cluster at {address!r}" if address else "a local Ray instance"
+        hint = (
+            "is it running? (ray start --head on its head node)"
+            if address
+            else "on a busy machine, start one first (ray start --head) and pass --address auto"
+        )
+        raise BackendError(f"--backend ray: could not reach {where}: {err}; {hint}") from None
+    cpus = ray.cluster_resources().get("CPU", 0)
+    if cpus < workers:
+        logger.warning(
+            "warning: %d workers asked for, but the Ray cluster has %g CPUs; the rest wait "
+            "until it has room (an autoscaling cluster grows to it)",
+            workers,
+            cpus,
+        )
+
+
+@dataclass
+class _Slot:
+    actor: Any
+    pid_ref: Any
+    task: tuple[int, Any, int] | None = None  # (index, task, attempts so far)
+    ref: Any = None
+    started: float = 0.0
+
+    def pid(self) -> str:
+        try:
+            return str(ray.get(self.pid_ref, timeout=0))
+        except (GetTimeoutError, RayActorError, WorkerCrashedError):
+            return "?"
+
+
+def run_tasks_ray(
+    fn: Callable[[Any], Any],
+    tasks: Iterable[Any],
+    *,
+    workers: int,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple = (),
+    task_timeout: float | None = None,
+    retries: int = 1,
+    address: str | None = None,
+) -> Iterator[tuple[int, Any]]:
+    """:func:`dexter_lm.parallel.run_tasks` on Ray (its arguments were checked there)."""
+    queue: deque[tuple[int, Any, int]] = deque((i, t, 0) for i, t in enumerate(tasks))
+    if not queue:
+        return
+    connect(address, workers)
+    slots: list[_Slot] = []
+
+    def start() -> _Slot:
+        actor = _Actor.remote(fn, initializer, initargs)
+        slot = _Slot(actor, actor.pid.remote())
+        slots.append(slot)
+        return slot
+
+    def end(slot: _Slot) -> None:
+        ray.kill(slot.actor, no_restart=True)
+        slots.remove(slot)
+
+    def lost(slot: _Slot, reason: str, message: str) -> tuple[int, Any] | None:
+        """The actor of ``slot`` is gone: requeue its task or return its failure."""
+        assert slot.task is not None
+        index, task, attempts = slot.task
+        end(slot)
+        if attempts < retries:
+            logger.warning("warning: %s; running it again on a fresh worker", message)
+            queue.appendleft((index, task, attempts + 1))
+            return None
+        logger.warning("warning: %s again; giving up on it", message)
+        return index, TaskFailed(reason, message, attempts + 1)
+
+    try:
+        for _ in range(min(workers, len(queue))):
+            start()
+        while queue or any(s.task is not None for s in slots):
+            if not slots:
+                start()
+            for slot in [s for s in slots if s.task is None]:
+                if not queue:
+                    break
+                slot.task = queue.popleft()
+                slot.ref = slot.actor.run.remote(slot.task[1])
+                slot.started = time.monotonic()
+            busy = [s for s in slots if s.task is not None]
+            timeout = None
+            if task_timeout is not None:
+                now = time.monotonic()
+                timeout = max(0.0, min(s.started + task_timeout - now for s in busy))
+            refs = [s.ref for s in busy]
+            ray.wait(refs, num_returns=1, timeout=timeout)
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+            done = set(ready)
+            for slot in busy:
+                out = None
+                if slot.ref in done:
+                    try:
+                        ok, value = ray.get(slot.ref)
+                    except (RayActorError, WorkerCrashedError) as err:
+                        if getattr(err, "actor_init_failed", False):
+                            # the worker never started: its initializer raised, or it could
+                            # not load the task function; a fresh worker would fail the same
+                            raise TaskError(
+                                f"task {slot.task[0]}: a Ray worker could not start (on a "
+                                f"cluster, every node needs the project installed): {err}"
+                            ) from None
+                        cause = str(err).strip().splitlines()[0] if str(err).strip() else ""
+                        out = lost(
+                            slot,
+                            "worker_lost",
+                            f"worker process {slot.pid()} (a Ray actor) died while running this "
+                            f"task ({type(err).__name__}{': ' + cause if cause else ''})",
+                        )
+                    else:
+                        index = slot.task[0]
+                        slot.task, slot.ref = None, None
+                        if not ok:
+                            raise TaskError(f"task {index} failed in a worker: {value}")
+                        yield index, value
+                        continue
+                elif task_timeout is not None and time.monotonic() - slot.started > task_timeout:
+                    out = lost(
+                        slot,
+                        "timeout",
+                        f"worker process {slot.pid()} (a Ray actor) gave no result within "
+                        f"{task_timeout:g} s; it was killed",
+                    )
+                else:
+                    continue
+                if out is not None:
+                    yield out
+                # replace the worker while there is work it could take
+                if queue and len(slots) < workers:
+                    start()
+    finally:
+        for slot in list(slots):
+            end(slot)
