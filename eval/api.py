@@ -20,6 +20,7 @@ import numpy as np
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table
+from dexter_lm.parallel import Backend
 from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
 from eval.metrics import resolve
@@ -108,25 +109,30 @@ def evaluate_grasps(
     render: int = 0,
     feature_fn=None,
     start_method: str | None = None,
+    sim_options: SimOptions | None = None,
+    backend: Backend | None = None,
 ) -> dict:
     """Judge a grasp table (object, path or list of items); returns the ``eval_info`` dict.
 
     With ``out_dir`` the run resumes (judged grasps are skipped) and the report files are
-    written there.
+    written there. ``sim_options`` (default: the exact geometry, ``SimOptions.preset("exact")``)
+    may pick the cheaper collision preset (``SimOptions.preset("fast")``, docs/scale.md);
+    ``backend`` runs the workers on Ray (:class:`dexter_lm.parallel.Backend`).
     """
+    sim_options = sim_options or SimOptions(visual_meshes=False)
     items = _as_items(grasps)
     ref_items = _as_items(reference) if reference is not None else None
     enabled = resolve(metrics, disable)
     config = config or ProtocolConfig(protocol)
     records = evaluate_items(
         items, config, rule=rule, metrics=enabled, workers=workers, out_dir=out_dir,
-        progress=progress, start_method=start_method,
+        progress=progress, start_method=start_method, sim_options=sim_options, backend=backend,
     )  # fmt: skip
     sets = set_metrics_per_object(items, ref_items, enabled, feature_fn)
     settings = {
         "protocol": config.name,
         "protocol_config": vars(config) | {"stops_early": config.stops_early},
-        "sim": vars(SimOptions()),
+        "sim": vars(sim_options),
         "derive_rule": vars(rule),
         "metrics": list(enabled),
         "workers": workers,

@@ -1,6 +1,8 @@
 """Benchmark: grasps judged per second, and the overhead against a bare ``mj_step`` loop.
 
     python -m eval.bench GRASPS.parquet [--n 40] [--workers 2] [--protocol force]
+    python -m eval.bench GRASPS.parquet --timers [--n 16]        # where a step's time goes
+    python -m eval.bench GRASPS.parquet --compare fast [--n 699] # a preset against exact
 
 1. judges a fixed random subset of ``n`` grasps with the full evaluator (success test only:
    derive, pre-check, approach, pushes; no metrics) on ``workers`` processes → grasps/s;
@@ -11,6 +13,13 @@
 3. also times the same number of steps from the grasp at rest with no commands
    (``overhead_ratio_vs_rest_loop``): cheaper physics (fewer, lighter contacts), so this ratio
    mixes the evaluator's overhead with the cost of the protocol's loaded contacts.
+
+``--timers`` runs the force protocol on the subset with MuJoCo's timers on and prints the
+microseconds per step of each stage (collision broad and narrow phase, constraint making and
+projection, the solver with noslip) and the mean contacts and constraint rows per step.
+``--compare PRESET`` judges the same grasps with the exact geometry and with the collision
+preset (``SimOptions.preset``), one grasp after the other in one process so that both see the
+same load, and prints the verdict agreement, both success rates and the speed ratio.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ import numpy as np
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from eval.derive import derive_stages
+from eval.judge import judge_grasp
 from eval.protocols import DIRECTION_VECTORS, DIRECTIONS, ProtocolConfig
 from eval.runner import chunks, evaluate_items, read_items
 from eval.scene import GraspScene, SimOptions
@@ -130,6 +140,91 @@ def run_benchmark(path: str, n: int = 40, workers: int = 2, protocol: str = "for
     }
 
 
+TIMERS = ("STEP", "POS_KINEMATICS", "POS_COLLISION", "COL_BROAD", "COL_NARROW", "POS_MAKE",
+          "POS_PROJECT", "CONSTRAINT", "VELOCITY", "ACTUATION", "ADVANCE")  # fmt: skip
+
+
+def _subset(path: str, n: int | None) -> list:
+    items = read_items(path)
+    if n is None or n >= len(items):
+        return items
+    pick = np.random.default_rng(0).permutation(len(items))[:n]
+    return [items[i] for i in sorted(pick)]
+
+
+def run_timers(path: str, n: int = 16) -> dict:
+    """Microseconds per force-protocol step in each of MuJoCo's timed stages (exact geometry);
+    grasps the pre-check rejects are not simulated and not counted."""
+    mujoco.set_mjcb_time(time.perf_counter)  # timers count only with a clock installed
+    totals = dict.fromkeys(TIMERS, 0.0)
+    grasps = steps = contacts = rows = 0
+    scenes: dict = {}
+    try:
+        for it in _subset(path, n):
+            if it.scene_key not in scenes:
+                scenes = {it.scene_key: _scene(it.scene_key)}
+            scene = scenes[it.scene_key]
+            # the scene's data is reset when its protocol starts, so after the verdict its
+            # timers hold that grasp's simulation alone
+            verdict = judge_grasp(scene, it, ProtocolConfig("force"), metrics=())
+            if not verdict.get("n_steps"):
+                continue
+            d = scene.data
+            grasps += 1
+            steps += verdict["n_steps"]
+            contacts += d.ncon
+            rows += d.nefc
+            for name in TIMERS:
+                totals[name] += d.timer[getattr(mujoco.mjtTimer, f"mjTIMER_{name}")].duration
+    finally:
+        mujoco.set_mjcb_time(None)
+    return {
+        "grasps_simulated": grasps,
+        "steps": steps,
+        "us_per_step": {k.lower(): round(1e6 * v / max(steps, 1), 1) for k, v in totals.items()},
+        "contacts_at_the_end_per_grasp": contacts / max(grasps, 1),
+        "constraint_rows_at_the_end_per_grasp": rows / max(grasps, 1),
+    }
+
+
+def run_compare(path: str, preset: str, n: int | None = None) -> dict:
+    """Verdicts and time of ``preset`` against the exact geometry on the same grasps (stages
+    derived by the exact proximity model in both), judged one after the other per grasp."""
+    items = _subset(path, n)
+    config = ProtocolConfig("force")
+    exact_t = fast_t = 0.0
+    both = []
+    scenes: dict = {}
+    for it in items:
+        if it.scene_key not in scenes:
+            pieces = load_convex_pieces(*it.scene_key)
+            exact = GraspScene(pieces, SimOptions.preset("exact", visual_meshes=False))
+            other = GraspScene(pieces, SimOptions.preset(preset, visual_meshes=False))
+            other._proximity = exact.proximity  # pre-check and stages from the exact geometry
+            scenes = {it.scene_key: (exact, other)}
+        exact, other = scenes[it.scene_key]
+        t0 = time.perf_counter()
+        a = judge_grasp(exact, it, config, metrics=())
+        t1 = time.perf_counter()
+        b = judge_grasp(other, it, config, metrics=())
+        t2 = time.perf_counter()
+        exact_t += t1 - t0
+        fast_t += t2 - t1
+        both.append((bool(a["success"]), bool(b["success"])))
+    agree = sum(x == y for x, y in both)
+    return {
+        "grasps": len(both),
+        "preset": preset,
+        "agreement": agree / max(len(both), 1),
+        "disagreeing": len(both) - agree,
+        "success_exact": float(np.mean([x for x, _ in both])),
+        f"success_{preset}": float(np.mean([y for _, y in both])),
+        "exact_seconds": exact_t,
+        f"{preset}_seconds": fast_t,
+        "speed_ratio": exact_t / max(fast_t, 1e-9),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m eval.bench",
@@ -140,8 +235,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n", type=int, default=40)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--protocol", choices=("force", "gravity"), default="force")
+    parser.add_argument("--timers", action="store_true", help="MuJoCo's timers per step")
+    parser.add_argument("--compare", choices=("fast",), default=None, metavar="PRESET",
+                        help="verdicts and speed of a collision preset against exact")  # fmt: skip
     args = parser.parse_args(argv)
-    print(json.dumps(run_benchmark(args.grasps, args.n, args.workers, args.protocol), indent=2))
+    if args.timers:
+        out = run_timers(args.grasps, args.n)
+    elif args.compare:
+        out = run_compare(args.grasps, args.compare, args.n)
+    else:
+        out = run_benchmark(args.grasps, args.n, args.workers, args.protocol)
+    print(json.dumps(out, indent=2))
     return 0
 
 

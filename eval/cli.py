@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from dexter_lm.io.paths import check_output_dir
+from dexter_lm.parallel import add_backend_arguments, backend_from_args
 from eval.metrics import REGISTRY, names, resolve  # the parser's --no-NAME switches; no torch
 
 DESCRIPTION = """Judge every grasp of a grasp table in MuJoCo simulation.
@@ -19,6 +20,11 @@ gravity on the object along the six directions; reports all six and at least one
 penetration as a separate flag). Grasps without pregrasp/squeeze get them from one documented
 rule (eval/derive.py). Writes DIR/eval_info.json, DIR/summary.md, PNG plots and, with
 --render K, renders of K grasps. Re-running with the same DIR skips grasps already judged.
+
+--collision fast judges on cheaper contacts (one contact point per convex pair, hulls of at
+most 32 vertices): faster, but a few verdicts differ from the exact geometry (docs/scale.md has
+the agreement); the default, exact, is what every published figure uses. --backend ray runs
+the workers as Ray actors, here or on a cluster (--address).
 
 Examples:
   dexter eval grasps.parquet --protocol force --workers 2 --out runs/eval_force
@@ -73,6 +79,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="how worker processes start (default: the platform's)",
     )
+    parser.add_argument(
+        "--collision",
+        choices=("exact", "fast"),
+        default="exact",
+        help="collision geometry: exact (default, the published figures) or fast (one contact "
+        "per convex pair, hulls capped at 32 vertices; some verdicts differ, docs/scale.md)",
+    )
+    add_backend_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     for name in names():
         parser.add_argument(
@@ -94,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{name}: must be a positive number, got {value}")
     if args.limit is not None and args.limit < 1:
         raise ValueError(f"--limit: must be >= 1, got {args.limit}")
+    backend = backend_from_args(args)
     disabled = [n for n in names() if getattr(args, f"no_{n}")]
     resolve(args.metrics, disabled)  # an unknown --metrics name, before the evaluator loads
     for option, path in (("grasps table", args.grasps), ("--reference", args.reference)):
@@ -108,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
     from eval.derive import DeriveRule
     from eval.protocols import ProtocolConfig
     from eval.runner import read_items
+    from eval.scene import SimOptions
 
     items = read_items(args.grasps)
     if args.limit is not None:
@@ -127,6 +143,8 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         render=args.render,
         start_method=args.start_method,
+        sim_options=SimOptions.preset(args.collision, visual_meshes=False),
+        backend=backend,
     )
     print((args.out / "summary.md").read_text())
     print(f"wrote {args.out / 'eval_info.json'}")

@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.table import GraspTable, check_rows, read_table_checked
-from dexter_lm.parallel import TaskFailed, run_tasks
+from dexter_lm.parallel import Backend, TaskFailed, default_backend, run_tasks
 from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
 from eval.protocols import ProtocolConfig
@@ -195,9 +195,10 @@ def load_results(out_dir: str | Path, protocol: str) -> dict[str, dict]:
     return done
 
 
-def input_key(item, config: ProtocolConfig, rule: DeriveRule) -> str:
+def input_key(item, config: ProtocolConfig, rule: DeriveRule, sim: SimOptions | None = None) -> str:
     """A digest of everything a verdict depends on, so a resumed run can tell a grasp it has
-    judged from a changed one under the same id."""
+    judged from a changed one under the same id. The collision settings count only where they
+    differ from the exact geometry, so the digests of exact verdicts stay as they were."""
     import hashlib
 
     h = hashlib.sha1()
@@ -206,7 +207,22 @@ def input_key(item, config: ProtocolConfig, rule: DeriveRule) -> str:
     h.update(
         f"v{VERDICT_VERSION}|{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode()
     )
+    collision = collision_settings(sim)
+    if collision:
+        h.update(repr(sorted(collision.items())).encode())
     return h.hexdigest()[:16]
+
+
+def collision_settings(sim: SimOptions | None) -> dict:
+    """The collision fields of ``sim`` that differ from the exact geometry (empty: exact)."""
+    if sim is None:
+        return {}
+    exact = SimOptions()
+    return {
+        name: getattr(sim, name)
+        for name in ("multiccd", "max_hull_vertices")
+        if getattr(sim, name) != getattr(exact, name)
+    }
 
 
 def _json_default(obj):
@@ -245,16 +261,22 @@ def evaluate_items(
     start_method: str | None = None,
     progress: bool = True,
     chunk_size: int = CHUNK,
+    backend: Backend | None = None,
 ) -> list[dict]:
-    """Verdicts for ``items`` in their order; with ``out_dir``, resumes and appends."""
+    """Verdicts for ``items`` in their order; with ``out_dir``, resumes and appends.
+
+    ``backend`` (default: :func:`dexter_lm.parallel.default_backend`, local processes) says
+    where the ``workers`` run; on ``ray`` every chunk goes to a Ray actor, even with one
+    worker, and the verdicts are the same as on the local pool."""
     items = list(items)
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
+    backend = backend or default_backend()
     done = load_results(out_dir, config.name) if out_dir is not None else {}
     wanted = {it.grasp_id for it in items}
     if len(wanted) != len(items):
         raise ValueError("grasp_id: values must be unique within one evaluation")
-    keys = {it.grasp_id: input_key(it, config, rule) for it in items}
+    keys = {it.grasp_id: input_key(it, config, rule, sim_options) for it in items}
     done = {k: v for k, v in done.items() if k in keys and v.get("input_key") == keys[k]}
     pending = [it for it in items if it.grasp_id not in done]
     sink = None
@@ -278,16 +300,16 @@ def evaluate_items(
         bar.update(len(batch))
 
     try:
-        if workers == 1 or len(work) <= 1:
+        if backend.name == "local" and (workers == 1 or len(work) <= 1):
             worker = _Worker(config, rule, metrics, sim_options)
             for chunk in work:
                 take(worker.run(chunk))
-        else:
+        elif work:
             limit = chunk_size * config.timeout_s + CHUNK_SLACK_S
             for index, batch in run_tasks(
                 _run_chunk, work, workers=min(workers, len(work)), initializer=_init_worker,
                 initargs=(config, rule, metrics, sim_options), start_method=start_method,
-                task_timeout=limit,
+                task_timeout=limit, backend=backend,
             ):  # fmt: skip
                 if isinstance(batch, TaskFailed):
                     # reported, not stored: a rerun of the same command judges them again

@@ -46,6 +46,14 @@ class SimOptions:
     kp: float = 5.0  # DexGraspBench's Shadow Hand position gains
     force_range: float = 3.0
     visual_meshes: bool = True  # STL visuals: only for rendering, never collide
+    # -- collision cost (docs/scale.md): the defaults are the exact geometry ------------------
+    # MuJoCo's several contact points per convex pair (a finger lying along a face touches it
+    # along a line, not at a point); False keeps one point per pair: cheaper contacts and a
+    # smaller constraint problem, but a different contact model, so some verdicts change
+    multiccd: bool = True
+    # at most this many vertices on each convex piece's hull (None: all): a cheaper collision
+    # test per piece, on a slightly smaller object
+    max_hull_vertices: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("timestep", "impratio", "object_mass", "kp", "force_range"):
@@ -54,6 +62,25 @@ class SimOptions:
                 raise ValueError(f"{name}: must be positive and finite, got {value}")
         if self.condim not in (1, 3, 4, 6):
             raise ValueError(f"condim: must be 1, 3, 4 or 6, got {self.condim}")
+        if self.max_hull_vertices is not None and self.max_hull_vertices < 4:
+            raise ValueError(
+                f"max_hull_vertices: a hull needs at least 4 vertices, got {self.max_hull_vertices}"
+            )
+
+    @classmethod
+    def preset(cls, name: str, **kwargs) -> SimOptions:
+        """``exact`` (the default geometry and contacts) or ``fast`` (one contact point per
+        convex pair, hulls capped at 32 vertices): the collision presets of ``dexter eval
+        --collision``; their verdict agreement and speed are measured in docs/scale.md."""
+        if name not in COLLISION_PRESETS:
+            raise ValueError(f"collision: must be one of {sorted(COLLISION_PRESETS)}, got {name!r}")
+        return cls(**COLLISION_PRESETS[name], **kwargs)
+
+
+COLLISION_PRESETS: dict[str, dict] = {
+    "exact": {},
+    "fast": {"multiccd": False, "max_hull_vertices": 32},
+}
 
 
 def _hull_volume(vertices: np.ndarray) -> float:
@@ -81,6 +108,8 @@ class GraspScene:
         spec.option.impratio = options.impratio
         spec.option.noslip_iterations = options.noslip_iterations
         spec.option.gravity = [0.0, 0.0, 0.0]
+        if not options.multiccd:
+            spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
         friction = [options.friction[0], options.friction[1], 1e-4]
         for body in spec.bodies:
             if body.name.startswith("rh_"):
@@ -101,6 +130,9 @@ class GraspScene:
         obj.add_freejoint(name="object_root")
         local = [(np.asarray(v, np.float64) - self.object_origin, f) for v, f in pieces]
         names = add_object_pieces(spec, local, body=obj)
+        if options.max_hull_vertices is not None:
+            for name in names:
+                spec.mesh(name).maxhullvert = options.max_hull_vertices
         volumes = np.array([_hull_volume(v) for v, _ in pieces])
         if volumes.sum() <= 0:
             volumes = np.ones(len(pieces))

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from dexter_lm.cli.headline import check_headline_markers
+from dexter_lm.parallel import add_backend_arguments, backend_from_args, use_backend
 
 DESCRIPTION = """Regenerate the results on a dataset built by the data engine: the model against
 its w/o-ER ablation, a nearest-neighbour retrieval baseline and the dataset's own grasps on the
@@ -23,7 +24,9 @@ Writes OUT/results.md (the tables) and OUT/results.json; --docs FILE writes the 
 (docs/results.md in this repository) and --readme FILE [FILE ...] updates the headline table
 between the headline markers of each file (the README, the default model's card), so
 no figure is ever copied by hand. Judged grasps are kept per method under OUT, so a rerun
-resumes; verdicts are reused only for unchanged grasps.
+resumes; verdicts are reused only for unchanged grasps. --backend ray judges on Ray actors
+(--workers of them), on this machine or on a cluster (--address); generation and refinement
+stay in this process.
 
 Example:
   dexter results --data runs/data/dataset --model runs/model --woer runs/model_woer \
@@ -42,7 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steer-rows", type=int, default=15)
     parser.add_argument("--robust-rows", type=int, default=20)
     parser.add_argument("--dexgraspnet", type=Path, default=None, help="DexGraspNet sample dir")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
+    add_backend_arguments(parser)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--temperature", type=float, default=1.0, help="sampling, all methods")
     parser.add_argument(
@@ -82,10 +86,19 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out: {str(args.out)!r} is a file; the results need a folder")
     for path in args.readme or []:
         check_headline_markers(path)
+    backend = backend_from_args(args)
     # the driver's heavy imports (torch, the model, MuJoCo, datasets) only after the checks
     from dexter_lm.cli.experiments import run_results
 
-    results = run_results(
+    with use_backend(backend):  # every evaluation of the run goes to the chosen backend
+        results = _run(args, run_results)
+    print((args.out / "results.md").read_text())
+    print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")
+    return 0
+
+
+def _run(args: argparse.Namespace, run_results) -> dict:
+    return run_results(
         args.data,
         args.model,
         args.out,
@@ -104,6 +117,3 @@ def run(args: argparse.Namespace) -> int:
         readme=args.readme,
         command="dexter " + shlex.join(sys.argv[1:]),
     )
-    print((args.out / "results.md").read_text())
-    print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")
-    return 0
