@@ -14,7 +14,9 @@ Rows without contacts are annotated (MuJoCo, --threshold), rows without an instr
 templated ones. Point clouds come from --objects (an object store written by
 `dexter prep objects`) or, for objects not in it, from the table's convex-pieces mesh.
 Splits follow DextER's Dexonomy structure: train, seen_val, unseen_obj (a --unseen-objects
-fraction of the source objects), unseen_grasp (--unseen-grasp-types), unseen_both.
+fraction of the source objects, or the objects --hold-out names), unseen_grasp
+(--unseen-grasp-types), unseen_both; and unseen_family: every grasp of the whole object
+families --unseen-families names (shapes of a kind the model never saw).
 
 Example:
   dexter prep build --tables dgn.parquet --objects none --out data/dgn --unseen-objects 0.15
@@ -36,6 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--unseen-grasp-types", default="", help='comma-separated, e.g. "Tip Pinch,Tripod"'
+    )
+    parser.add_argument(
+        "--unseen-families",
+        default="",
+        help="comma-separated object families (an object id without its number: mug-00003 is "
+        'a mug) whose every grasp goes to the unseen_family split, e.g. "wrench,toy_car"',
     )
     parser.add_argument("--val-fraction", type=float, default=0.05, help="seen_val fraction")
     parser.add_argument("--seed", type=int, default=0)
@@ -73,9 +81,11 @@ def run(args: argparse.Namespace) -> int:
 
     types = tuple(t.strip() for t in args.unseen_grasp_types.split(",") if t.strip())
     held = tuple(o.strip() for o in args.hold_out.split(",") if o.strip())
+    families = tuple(f.strip() for f in args.unseen_families.split(",") if f.strip())
     cfg = BuildConfig(
         unseen_objects=args.unseen_objects,
         held_out_objects=held,
+        held_out_families=families,
         unseen_grasp_types=types,
         val_fraction=args.val_fraction,
         seed=args.seed,

@@ -79,7 +79,8 @@ def test_splits_hold_out_objects_and_grasp_types(built):
     held = set(info["held_out_objects"])
     assert len(held) == 2
     # the seeded split of the fixture's rows
-    sizes = {"train": 19, "seen_val": 5, "unseen_obj": 12, "unseen_grasp": 12, "unseen_both": 6}
+    sizes = {"train": 19, "seen_val": 5, "unseen_obj": 12, "unseen_grasp": 12, "unseen_both": 6,
+             "unseen_family": 0}  # fmt: skip
     assert {s: len(dd[s]) for s in SPLITS} == info["splits"] == sizes
     for s in SPLITS:
         bases = set(dd[s]["base_object_id"])
@@ -207,6 +208,35 @@ def test_named_hold_out_keeps_the_test_rows_of_a_grown_dataset():
         assign_splits(ids, types, keys, held_out=sorted(set(ids)))
 
 
+def test_unseen_family_split_holds_out_whole_families():
+    fams = ["mug", "cup", "wrench", "box"]
+    ids = [f"{fams[i % 4]}-{i % 12:05d}" for i in range(480)]  # 3 objects of each family
+    types = [TYPES[i % 3] for i in range(480)]
+    keys = [f"g{i}" for i in range(480)]
+    held = ["mug-00000", "box-00003"]
+    base, _ = assign_splits(ids, types, keys, 0.15, ("Tripod",), 0.1, seed=0, held_out=held)
+    assert "unseen_family" not in base
+    split, objs = assign_splits(ids, types, keys, 0.15, ("Tripod",), 0.1, seed=0, held_out=held,
+                                held_out_families=("wrench",))  # fmt: skip
+    assert objs == set(held)
+    for oid, a, b in zip(ids, base, split):
+        if oid.startswith("wrench-"):
+            assert b == "unseen_family"  # every grasp type of the family
+        else:
+            assert a == b  # the other rows keep their splits
+    assert split.count("unseen_family") == 120
+    # a seeded unseen_obj fraction is drawn from the other families' objects only
+    _, drawn = assign_splits(ids, types, keys, 0.25, (), 0.1, seed=0,
+                             held_out_families=("wrench", "cup"))  # fmt: skip
+    assert len(drawn) == 2 and not any(o.startswith(("wrench", "cup")) for o in drawn)
+    with pytest.raises(ValueError, match="held_out_families: 'spoon' is not a family"):
+        assign_splits(ids, types, keys, held_out_families=("spoon",))
+    with pytest.raises(ValueError, match="held_out: 'wrench-00002' belongs to a held-out"):
+        assign_splits(ids, types, keys, held_out=["wrench-00002"], held_out_families=("wrench",))
+    with pytest.raises(ValueError, match="names every family"):
+        assign_splits(ids, types, keys, held_out_families=tuple(fams))
+
+
 def test_cli_build_and_rebuild(tmp_path):
     from data_prep import cli_build
 
@@ -215,7 +245,7 @@ def test_cli_build_and_rebuild(tmp_path):
         tables=[path], objects="none", out=tmp_path / "data", unseen_objects=0.2,
         unseen_grasp_types="Tripod", val_fraction=0.0, seed=0, layout="dexgys28",
         num_points=100, instructions=2, threshold=0.005, workers=1, no_progress=True,
-        hold_out="",
+        hold_out="", unseen_families="",
     )  # fmt: skip
     assert cli_build.run(args) == 0
     dd, _ = load_grasp_dataset(tmp_path / "data")

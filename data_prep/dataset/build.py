@@ -51,6 +51,7 @@ class BuildConfig:
     unseen_objects: float = 0.15
     unseen_grasp_types: tuple[str, ...] = ()
     held_out_objects: tuple[str, ...] = ()  # replaces the unseen_objects fraction when given
+    held_out_families: tuple[str, ...] = ()  # whole families, into the unseen_family split
     val_fraction: float = 0.05
     seed: int = 0
     layout: str = "dexter29"
@@ -65,6 +66,7 @@ class BuildConfig:
         get_layout(self.layout)
         self.unseen_grasp_types = tuple(self.unseen_grasp_types)
         self.held_out_objects = tuple(self.held_out_objects)
+        self.held_out_families = tuple(self.held_out_families)
         if self.num_points < 1:
             raise ValueError(f"num_points: must be >= 1, got {self.num_points}")
         if self.instructions_per_grasp < 1:
@@ -365,6 +367,7 @@ def build_dataset(
         cfg.val_fraction,
         cfg.seed,
         cfg.held_out_objects,
+        cfg.held_out_families,
     )
     by_split = {s: [r for r, k in zip(rows, split_of) if k == s] for s in SPLITS}
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -398,6 +401,7 @@ def build_dataset(
             "splits": {s: len(by_split[s]) for s in SPLITS},
             "held_out_objects": sorted(held_objs),
             "held_out_grasp_types": sorted(cfg.unseen_grasp_types),
+            "held_out_families": sorted(cfg.held_out_families),
             "contact_threshold_m": cfg.threshold,
             "seed": cfg.seed,
             "val_fraction": cfg.val_fraction,

@@ -55,7 +55,9 @@ def write_card(path: Path, info: dict, stats: dict, by_split: dict[str, list[dic
         "",
         f"Seed {info['seed']}. Held-out objects ({len(info['held_out_objects'])}): "
         f"{', '.join(f'`{o}`' for o in info['held_out_objects']) or 'none'}. Held-out grasp "
-        f"types: {', '.join(info['held_out_grasp_types']) or 'none'}. `seen_val` is "
+        f"types: {', '.join(info['held_out_grasp_types']) or 'none'}. Held-out families "
+        f"(`unseen_family`): {', '.join(info.get('held_out_families', [])) or 'none'}. "
+        f"`seen_val` is "
         f"{100 * info['val_fraction']:g} % of the seen-object, seen-type grasps.",
         "",
         *_table(
