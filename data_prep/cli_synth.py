@@ -5,10 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from dexter_lm.hand.templates import TEMPLATES, get_template
+from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.io.paths import check_output_dir
+from dexter_lm.parallel import add_backend_arguments, backend_from_args
+
+FAST_PINCH_COM_RADIUS = 0.01  # m, what --fast uses
 
 DESCRIPTION = """Synthesize grasps for every object of an object store (from `dexter prep
 objects`) and every grasp type: sample placements, close the fingers kinematically, keep only
@@ -19,9 +24,24 @@ shards under OUT/shards/; rerunning the same command after a kill continues wher
 A worker that dies has its unit run again on a fresh worker; a unit that loses its worker twice
 is reported (exit code 1) and left for the next run.
 The merged table is OUT/grasps.parquet, the yield per type OUT/synth_report.json.
+--backend ray runs the units as Ray actor tasks, on this machine or on a cluster (--address);
+each unit writes its own shards, so on a cluster OUT must be on storage every node mounts at
+the same path (docs/scale.md).
 
-Example:
+Faster synthesis, keeping only grasps that pass the same test (off by default, so a run
+repeats the grasps of earlier runs): --screen skips the simulation of candidates a geometric
+check rejects (too few links touching, no opposition, no force closure at the squeeze pose),
+--fallback then tries the attempt's next-best placement, --pinch-com-radius puts pinch axes
+near the object's centre of mass, --pad-alignment aims a pinch's pads where closing brings
+them as far apart as the pinched points; --fast is all of them. --audit simulates what the screen
+rejects as well and reports how many of those would have held (the screen's false rejects),
+without keeping them. Options are recorded in OUT/synth_options.json; resuming with other
+options is refused.
+
+Examples:
   dexter prep synth --objects objs --out synth --attempts 24 --workers 2
+  dexter prep synth --objects objs --out synth_fast --fast --workers 2
+  dexter prep synth --objects objs --out audit --fast --audit --max-objects 6
 """
 
 
@@ -44,6 +64,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a worker may spend on one unit before it is taken for hung, killed and "
         "the unit retried (default: no limit; a worker that dies is always noticed at once)",
     )
+    add_backend_arguments(parser)
+    fast = parser.add_argument_group("faster synthesis (every kept grasp still passes the test)")
+    fast.add_argument(
+        "--fast",
+        action="store_true",
+        help=f"--screen --fallback --pad-alignment --pinch-com-radius {FAST_PINCH_COM_RADIUS:g}",
+    )
+    fast.add_argument(
+        "--screen",
+        action="store_true",
+        help="skip simulating candidates the geometric screen rejects",
+    )
+    fast.add_argument(
+        "--fallback",
+        action="store_true",
+        help="with --screen: simulate the next-best placement of an attempt "
+        "whose best one the screen rejects",
+    )
+    fast.add_argument(
+        "--audit",
+        action="store_true",
+        help="with --screen: simulate rejected candidates too (never kept) and "
+        "report the share of holding candidates the screen rejected",
+    )
+    fast.add_argument(
+        "--placements",
+        type=int,
+        default=4,
+        help="placements closed per attempt, the best simulated (4)",
+    )
+    fast.add_argument(
+        "--pad-alignment",
+        action="store_true",
+        help="align a pinch's pads as closing brings them to the pinched width, not as they "
+        "stand open",
+    )
+    fast.add_argument(
+        "--pinch-com-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="pinch axes pass within M metres of the centre of mass (off)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-objects: must be >= 1, got {args.max_objects}")
     if args.timeout is not None and not args.timeout > 0:
         raise ValueError(f"--timeout: must be > 0 seconds, got {args.timeout}")
+    backend = backend_from_args(args)
+    options = synth_options(args)
     check_output_dir(args.out, "--out", {"--objects": args.objects})
     types = list(TEMPLATES) if args.types == "all" else [t.strip() for t in args.types.split(",")]
     for name in types:
@@ -70,12 +135,19 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"no complete objects in {args.objects} (run dexter prep objects)")
     if args.max_objects:
         ids = ids[: args.max_objects]
-    units = plan_units([store.path(i) for i in ids], types, args.chunks, args.attempts, args.seed)
-    report = run_synthesis(units, args.out, workers=args.workers, timeout=args.timeout)
-    print(json.dumps({k: v for k, v in report.items() if k != "per_type"}, indent=1))
-    print(f"{'grasp type':22s} {'attempts':>8s} {'kept':>6s} {'yield':>7s}")
-    for name, st in report["per_type"].items():
-        print(f"{name:22s} {st['attempts']:8d} {st['success']:6d} {st['yield']:7.1%}")
+    record_options(args.out, options)
+    units = plan_units(
+        [store.path(i) for i in ids], types, args.chunks, args.attempts, args.seed, options
+    )
+    report = run_synthesis(
+        units, args.out, workers=args.workers, timeout=args.timeout, backend=backend
+    )
+    tables = ("per_type", "per_family")
+    print(json.dumps({k: v for k, v in report.items() if k not in tables}, indent=1))
+    for title, key in (("grasp type", "per_type"), ("family", "per_family")):
+        print(f"{title:22s} {'attempts':>8s} {'kept':>6s} {'yield':>7s}")
+        for name, st in report[key].items():
+            print(f"{name:22s} {st['attempts']:8d} {st['success']:6d} {st['yield']:7.1%}")
     print(f"merged table: {args.out / 'grasps.parquet'}")
     failed = report.get("failed_units", [])
     if failed:
@@ -85,3 +157,53 @@ def run(args: argparse.Namespace) -> int:
               "merged table; rerun the same command to retry them", file=sys.stderr)  # fmt: skip
         return 1
     return 0
+
+
+def synth_options(args: argparse.Namespace):
+    """The :class:`~data_prep.synth.engine.SynthOptions` of the command line."""
+    screen = args.screen or args.fast
+    if (args.fallback or args.audit) and not screen:
+        raise ValueError("--fallback and --audit: need --screen (or --fast)")
+    if args.placements < 1:
+        raise ValueError(f"--placements: must be >= 1, got {args.placements}")
+    radius = args.pinch_com_radius
+    if radius is None and args.fast:
+        radius = FAST_PINCH_COM_RADIUS
+    if radius is not None and not radius > 0:
+        raise ValueError(f"--pinch-com-radius: must be > 0 m, got {radius}")
+    # the engine (MuJoCo) only once the arguments are checked, as in run()
+    from data_prep.synth.engine import SynthOptions
+    from data_prep.synth.screen import ScreenRule
+
+    return SynthOptions(
+        screen=ScreenRule() if screen else None,
+        fallback=args.fallback or args.fast,
+        audit=args.audit,
+        placements_per_attempt=args.placements,
+        pinch_com_radius=radius,
+        pad_alignment=args.pad_alignment or args.fast,
+    )
+
+
+def record_options(out: Path, options) -> None:
+    """Write the run's options to OUT/synth_options.json, or refuse to resume a run made with
+    others (its shards would mix two engines)."""
+    path = out / "synth_options.json"
+    wanted = json.loads(json.dumps(asdict(options)))  # tuples as lists, as read back
+    if path.is_file():
+        had = json.loads(path.read_text())
+        if had != wanted:
+            diff = sorted(k for k in set(had) | set(wanted) if had.get(k) != wanted.get(k))
+            raise ValueError(
+                f"--out: {str(out)!r} was synthesized with other options ({', '.join(diff)} "
+                f"differ: {path}); use another --out or the same options"
+            )
+        return
+    if (out / "shards").is_dir() and any((out / "shards").iterdir()):
+        if options != type(options)():
+            raise ValueError(
+                f"--out: {str(out)!r} holds shards of a run with the default options; use "
+                "another --out for these options"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(path, json.dumps(wanted, indent=1) + "\n")

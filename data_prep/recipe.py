@@ -2,11 +2,14 @@
 
 Each step is the same code as its ``dexter prep`` subcommand, called with the recipe's
 values, so a recipe is exactly the sequence of commands it documents; every step resumes.
+The summary gives each step's wall time and CPU time (this process and its workers): on a
+machine shared with other jobs the CPU time is the figure that carries over.
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -29,12 +32,21 @@ class SynthStep:
     attempts: int = 20
     chunks: int = 2
     seed: int = 0
+    # faster synthesis (dexter prep synth --fast ...); off: the original engine's grasps
+    fast: bool = False
+    screen: bool = False
+    fallback: bool = False
+    audit: bool = False
+    pad_alignment: bool = False
+    placements: int = 4
+    pinch_com_radius: float = 0.0  # m; 0: off (or --fast's radius when fast)
 
 
 @dataclass
 class BuildStep:
     unseen_objects: float = 0.15
     hold_out: str = ""  # comma-separated object ids; replaces unseen_objects when given
+    unseen_families: str = ""  # comma-separated families, held out whole (unseen_family)
     unseen_grasp_types: str = "Tripod,Power Disk"
     val_fraction: float = 0.05
     instructions: int = 2
@@ -119,10 +131,31 @@ def _call(module_name: str, argv: list[str]) -> None:
         raise ValueError(f"recipe step {step!r} failed (exit code {code}; its message is above)")
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished workers."""
+    total = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        usage = resource.getrusage(who)
+        total += usage.ru_utime + usage.ru_stime
+    return total
+
+
+def synth_flags(s: SynthStep) -> list[str]:
+    """The ``dexter prep synth`` options of the step's faster-synthesis keys."""
+    flags = [n for n in ("fast", "screen", "fallback", "audit", "pad_alignment") if getattr(s, n)]
+    argv = [f"--{name.replace('_', '-')}" for name in flags]
+    if s.placements != 4:
+        argv += ["--placements", str(s.placements)]
+    if s.pinch_com_radius:
+        argv += ["--pinch-com-radius", str(s.pinch_com_radius)]
+    return argv
+
+
 def run_recipe(recipe: Recipe, out: str | Path) -> dict:
     out = Path(out)
     o, s, b = recipe.objects, recipe.synth, recipe.build
     times = {}
+    c = _cpu_s()
     t = time.perf_counter()
     argv = ["--out", str(out / "objects"), "--per-family", str(o.per_family), "--points",
             str(o.points), "--seed", str(o.seed), "--workers", str(recipe.workers)]  # fmt: skip
@@ -132,21 +165,25 @@ def run_recipe(recipe: Recipe, out: str | Path) -> dict:
         argv.append("--fast-coacd")
     _call("data_prep.cli_objects", argv)
     times["objects_s"] = time.perf_counter() - t
+    times["objects_cpu_s"], c = _cpu_s() - c, _cpu_s()
     t = time.perf_counter()
     _call("data_prep.cli_synth", ["--objects", str(out / "objects"), "--out", str(out / "synth"),
                                   "--types", s.types, "--attempts", str(s.attempts), "--chunks",
                                   str(s.chunks), "--seed", str(s.seed), "--workers",
-                                  str(recipe.workers)])  # fmt: skip
+                                  str(recipe.workers), *synth_flags(s)])  # fmt: skip
     times["synth_s"] = time.perf_counter() - t
+    times["synth_cpu_s"], c = _cpu_s() - c, _cpu_s()
     t = time.perf_counter()
     _call("data_prep.cli_build", ["--tables", str(out / "synth" / "grasps.parquet"),
                                   "--objects", str(out / "objects"), "--out", str(out / "dataset"),
                                   "--unseen-objects", str(b.unseen_objects),
                                   "--hold-out", b.hold_out,
+                                  "--unseen-families", b.unseen_families,
                                   "--unseen-grasp-types", b.unseen_grasp_types,
                                   "--val-fraction", str(b.val_fraction),
                                   "--instructions", str(b.instructions),
                                   "--num-points", str(b.num_points), "--seed", str(b.seed),
                                   "--workers", str(recipe.workers)])  # fmt: skip
     times["build_s"] = time.perf_counter() - t
+    times["build_cpu_s"] = _cpu_s() - c
     return {"recipe": asdict(recipe), **times}

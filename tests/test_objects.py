@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +24,15 @@ from data_prep.objects.convex import (
 from data_prep.objects.mesh_import import category_from_path, import_folder, import_mesh
 from data_prep.objects.pipeline import make_record
 from data_prep.objects.pointcloud import sample_surface
-from data_prep.objects.procedural import FAMILIES, ProceduralObject, generate_object
+from data_prep.objects.procedural import (
+    FAMILIES,
+    ORIGINAL_FAMILIES,
+    ProceduralObject,
+    family_of,
+    generate_object,
+)
 from data_prep.objects.store import ObjectStore, read_object, write_object
+from data_prep.recipe import Recipe
 
 DECLARED_PARTS = {
     "bottle": {"body", "neck", "cap"},
@@ -40,6 +49,40 @@ DECLARED_PARTS = {
     "spray_bottle": {"body", "head", "nozzle", "trigger"},
     "flashlight": {"body", "head", "switch"},
     "screwdriver": {"handle", "shaft"},
+    "composite": None,  # its parts are its primitives (test_composite_...)
+    "superquadric": {"body"},
+    "blob": {"body"},
+    "plate": {"top", "edge", "bottom"},
+    "cuboid": {"top", "side", "bottom"},
+    "wrench": {"ring", "handle", "jaw"},
+    "mallet": {"handle", "head"},
+    "brush": {"handle", "head", "bristles"},
+    "spoon": {"handle", "bowl"},
+    "cup": {"body"},
+    "jar": {"body", "lid", "knob"},
+    "toy_car": {"body", "cabin", "wheel"},
+    "toy_brick": {"block", "stud"},
+    "dumbbell": {"bar", "weight"},
+}
+SECOND_SET = [f for f in FAMILIES if f not in ORIGINAL_FAMILIES]
+
+# digest of the meshes (vertices to 1e-7 m, faces, face parts) of each original family at the
+# seeds the default recipe uses: new families must not change the objects of the old ones
+ORIGINAL_DIGESTS = {
+    "bottle": "70616c52be8578f8",
+    "mug": "c1a7ebc50a3b66bd",
+    "bowl": "9e5e30efce8b99f9",
+    "can": "51cc18e890b0edbf",
+    "cylinder": "6baebe2253e04141",
+    "box": "58447fe379018faa",
+    "ball": "cb6428f1b9cce6ef",
+    "knife": "1800c366f1ce7dff",
+    "hammer": "fe502bb3705df7f7",
+    "spatula": "e3d5aee161c745b2",
+    "ring": "347639fe216f382d",
+    "spray_bottle": "78b8f1a0b44b2a58",
+    "flashlight": "6815785ad01c4605",
+    "screwdriver": "fadeb63714a10688",
 }
 
 
@@ -63,12 +106,98 @@ def test_family_generates_valid_object(family, seed):
     ext = np.sort(mesh.extents)
     assert 0.001 <= ext[0] and ext[0] <= 0.09, ext  # something thin enough to close a hand on
     assert 0.04 <= ext[2] <= 0.26, ext  # hand-sized: 4 to 26 cm long
-    assert set(obj.part_names) == DECLARED_PARTS[family]
+    if DECLARED_PARTS[family] is not None:
+        assert set(obj.part_names) == DECLARED_PARTS[family]
     counts = np.bincount(obj.face_parts, minlength=len(obj.part_names))
     assert (counts > 0).all(), dict(zip(obj.part_names, counts, strict=True))
     assert (np.diff(obj.face_parts) >= 0).all()  # faces sorted by part
     assert obj.object_id == f"{family}-{seed:05d}"
     assert obj.category and obj.params["family"] == family
+
+
+def test_family_count_and_order():
+    assert len(FAMILIES) == 28
+    # the first 14 are the original families, in their order (the default recipe names them)
+    assert list(FAMILIES)[:14] == list(ORIGINAL_FAMILIES) == list(ORIGINAL_DIGESTS)
+
+
+@pytest.mark.parametrize("family", ORIGINAL_FAMILIES)
+def test_original_families_are_unchanged(family):
+    h = hashlib.sha256()
+    for seed in (0, 1, 2):
+        obj = generate_object(family, seed)
+        h.update(np.round(obj.mesh.vertices, 7).tobytes())
+        h.update(obj.mesh.faces.astype(np.int64).tobytes())
+        h.update(np.asarray(obj.face_parts, np.int64).tobytes())
+    assert h.hexdigest()[:16] == ORIGINAL_DIGESTS[family]
+
+
+@pytest.mark.parametrize("family", SECOND_SET)
+def test_second_set_is_graspable_size(family):
+    # 6-15 cm across (the DexGraspNet sample's scales), nothing thinner than 3 mm
+    for seed in range(5):
+        ext = np.sort(generate_object(family, seed).mesh.extents)
+        assert 0.06 - 1e-9 <= ext[2] <= 0.15 + 1e-9, (seed, ext)
+        assert ext[0] >= 0.003, (seed, ext)
+
+
+def test_composite_parts_joints_and_holes():
+    primitives = {"box", "cylinder", "sphere", "superquadric", "capsule", "cone", "torus", "tube"}
+    counts = []
+    for seed in range(10):
+        obj = generate_object("composite", seed)
+        assert set(obj.part_names) <= primitives
+        counts.append(len(obj.params["parts"]))
+    assert counts == [4, 4, 3, 3, 2, 2, 2, 4, 4, 1]  # one to four primitives at these seeds
+    # seed 5: a torus and a tube, two closed surfaces with a hole each (Euler number 0 each);
+    # seed 0: capsule, cylinder, tube, cone (2 + 2 + 0 + 2)
+    assert generate_object("composite", 5).params["parts"] == ["torus", "tube"]
+    assert generate_object("composite", 5).mesh.euler_number == 0
+    assert generate_object("composite", 0).mesh.euler_number == 6
+    # the parts are joined: each part's surface passes inside another part, or another's
+    # inside it
+    for seed in (0, 7):
+        pieces = generate_object("composite", seed).mesh.split(only_watertight=True)
+        assert len(pieces) == 4
+        samples = [trimesh.sample.sample_surface(p, 3000, seed=0)[0] for p in pieces]
+        for k in range(len(pieces)):
+            assert any(
+                pieces[j].contains(samples[k]).any() or pieces[k].contains(samples[j]).any()
+                for j in range(len(pieces))
+                if j != k
+            ), (seed, k)
+
+
+def test_default_recipe_names_the_original_families():
+    recipe = Recipe.load(Path(__file__).parents[1] / "configs" / "data_default.yaml")
+    assert tuple(recipe.objects.families.split(",")) == ORIGINAL_FAMILIES
+    assert not (recipe.synth.fast or recipe.synth.screen or recipe.synth.fallback)
+
+
+def test_large_recipe_holds_out_named_objects_and_whole_families():
+    from data_prep.cli_recipe import slice_hold_out
+
+    recipe = Recipe.load(Path(__file__).parents[1] / "configs" / "data_large.yaml")
+    o, b = recipe.objects, recipe.build
+    assert o.families == "all" and recipe.synth.fast and not recipe.synth.audit
+    ids = {f"{f}-{k:05d}" for f in FAMILIES for k in range(o.seed, o.seed + o.per_family)}
+    held = [x.strip() for x in b.hold_out.split(",")]
+    unseen = b.unseen_families.split(",")
+    assert set(held) <= ids and set(unseen) <= set(FAMILIES)
+    train_families = [f for f in FAMILIES if f not in unseen]
+    assert len(train_families) >= 25
+    assert {family_of(x) for x in held} == set(train_families)  # one or more per family
+    train_objects = [x for x in ids if family_of(x) in train_families and x not in held]
+    assert len(train_objects) == 300
+    # a slice keeps the held-out objects it still makes
+    o.per_family = 1
+    assert slice_hold_out(recipe) == "box-00000,knife-00000"
+
+
+def test_family_of():
+    assert family_of("toy_car-00012") == "toy_car"
+    assert family_of("mesh-soup-1a2b") == "mesh-soup-1a2b"
+    assert family_of("dgn-mug") == "dgn-mug"
 
 
 def test_generation_is_deterministic_and_seed_dependent():

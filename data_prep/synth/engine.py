@@ -8,6 +8,14 @@ of its one derive rule for the squeeze; the pregrasp is the open pre-shape at th
 candidate started from (sweeping in along the palm normal, as the derive rule's pregrasp does,
 knocks precision-grip objects away with the curled fingers). Only grasps that pass are kept,
 with their grasp type.
+
+:class:`SynthOptions` switches on what the default leaves as it was (the default recipe's grasps
+are the basis of the project's test rows, so its defaults reproduce them): a geometric screen
+that skips the simulation of candidates it judges hopeless (:mod:`data_prep.synth.screen`), the
+next-best placement of an attempt when the best one fails the screen, pinch pairs whose axis
+passes near the object's centre of mass, pinch pads aligned where closing brings them to the
+pinched width, and an audit that simulates screened-out candidates too, to measure what the
+screen wrongly rejects.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ import mujoco
 import numpy as np
 
 from data_prep.objects.store import read_meta
+from data_prep.synth.screen import ScreenRule, candidate_features
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.rotation import quat_to_matrix, rotation_angle_between
@@ -67,6 +76,50 @@ class SynthObject:
         )
 
 
+PAD_CLEARANCE = 0.004  # m, pads aligned this much wider than the pinched width
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """What synthesis does beyond the original engine; the defaults are the original engine.
+
+    - ``screen``: a :class:`~data_prep.synth.screen.ScreenRule`, or None; a candidate it
+      rejects is not simulated (it never loosens what is kept: every kept grasp still passed
+      the simulation).
+    - ``fallback``: when the best-scoring placement of an attempt fails the screen, simulate
+      the best of the others that passes it (without it a screened attempt is lost).
+    - ``audit``: simulate the candidate the screen rejected as well and count the four cases
+      (pass/fail × kept/rejected); what is kept is still what the screen keeps, so an audited
+      run keeps the grasps of the same run without the audit.
+    - ``placements_per_attempt``: placements closed per attempt (the best one goes on).
+    - ``pad_alignment``: align a pinch with the pads where closing brings them as far apart
+      as the two surface points (plus :data:`PAD_CLEARANCE`), not with the open pre-shape's
+      pads: the pads then close onto the points, directly opposite, instead of off them
+      (off-line pads squeeze the object into a spin).
+    - ``pinch_com_radius``: pinch templates pick their first surface point among those whose
+      inward normal passes within this distance (m) of the object's centre of mass: a pinch
+      whose axis misses the centre of mass turns the object about it under the protocol's
+      pushes. None: any point.
+    """
+
+    screen: ScreenRule | None = None
+    fallback: bool = False
+    audit: bool = False
+    placements_per_attempt: int = 4
+    pinch_com_radius: float | None = None
+    pad_alignment: bool = False
+
+    def __post_init__(self) -> None:
+        if self.placements_per_attempt < 1:
+            raise ValueError(
+                f"placements_per_attempt: must be >= 1, got {self.placements_per_attempt}"
+            )
+        if self.pinch_com_radius is not None and not self.pinch_com_radius > 0:
+            raise ValueError(f"pinch_com_radius: must be > 0 m, got {self.pinch_com_radius}")
+        if self.audit and self.screen is None:
+            raise ValueError("audit: needs a screen to audit")
+
+
 @dataclass
 class AttemptStats:
     attempts: int = 0
@@ -78,8 +131,23 @@ class AttemptStats:
     duplicate: int = 0
     sim_fail: int = 0
     success: int = 0
+    screened: int = 0  # attempts whose every candidate failed the screen (not simulated)
     time_s: float = 0.0
     sim_time_s: float = 0.0
+    # CPU seconds of this process (immune to other processes on the machine, unlike the wall
+    # clock above): the whole unit, and its steps
+    cpu_s: float = 0.0
+    place_cpu_s: float = 0.0  # placements and backing off until clear
+    close_cpu_s: float = 0.0  # closing the fingers and the contact check
+    screen_cpu_s: float = 0.0
+    sim_pass_cpu_s: float = 0.0  # simulations that passed
+    sim_fail_cpu_s: float = 0.0  # simulations that failed (audited ones included)
+    # the audit (SynthOptions.audit): simulated candidates by verdict × screen decision
+    audit_pass_kept: int = 0
+    audit_pass_rejected: int = 0  # would have held, but the screen rejected it
+    audit_fail_kept: int = 0  # simulated for nothing
+    audit_fail_rejected: int = 0
+    audit_sim_cpu_s: float = 0.0  # simulations made only for the audit (rejected candidates)
 
     def add(self, other: AttemptStats) -> None:
         for k in self.__dataclass_fields__:
@@ -95,6 +163,8 @@ class SynthResult:
     pregrasp: list[np.ndarray] = field(default_factory=list)
     squeeze: list[np.ndarray] = field(default_factory=list)
     stats: AttemptStats = field(default_factory=AttemptStats)
+    # with SynthOptions.audit: per simulated candidate, its screen features and verdict
+    audit: list[dict] = field(default_factory=list)
 
 
 class TemplateGeometry:
@@ -109,6 +179,7 @@ class TemplateGeometry:
         self.model = model
         self.data = mujoco.MjData(model)
         self._cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._path: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
 
     def _pose(self, joints: np.ndarray) -> None:
         d = self.data
@@ -144,12 +215,39 @@ class TemplateGeometry:
         capsule, the surface point facing the other capsule's axis."""
         if template.name in self._cache:
             return self._cache[template.name]
+        out = self._pads(template, template.open)
+        self._cache[template.name] = out
+        return out
+
+    def pads_at_width(self, template: GraspTemplate, width: float) -> tuple[np.ndarray, np.ndarray]:
+        """(thumb pad, mean finger pad), palm frame, where the template's closing motion has
+        brought them ``width`` apart (the open pads if they are closer already, the closed
+        ones if they never get that close): aligned with a pair of surface points that far
+        apart, closing puts the pads on the points instead of wherever the open pads pointed."""
+        key = f"{template.name}/closing"
+        if key not in self._path:
+            fractions = np.linspace(0.0, 1.0, 21)
+            moving = np.zeros(len(template.open), dtype=bool)
+            for f in template.fingers:
+                moving[FINGER_JOINTS[f].start - 7 : FINGER_JOINTS[f].stop - 7] = True
+            pads = []
+            for t in fractions:
+                joints = template.open.copy()
+                joints[moving] += t * (template.close[moving] - template.open[moving])
+                pads.append(self._pads(template, joints))
+            self._path[key] = pads
+        pads = self._path[key]
+        apertures = np.array([np.linalg.norm(f - t) for t, f in pads])
+        k = int(np.argmin(np.abs(apertures - width)))
+        return pads[k]
+
+    def _pads(self, template: GraspTemplate, joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         thumb_g = self._geom("rh_thdistal")
         partners = (
             ["rh_ffmiddle"] if template.lateral
             else [f"rh_{f}distal" for f in template.pinch_fingers]
         )  # fmt: skip
-        self._pose(template.open)
+        self._pose(joints)
         t0, t1, t_r = self._segment(thumb_g)
         thumb_pads, finger_pads = [], []
         for body in partners:
@@ -159,9 +257,7 @@ class TemplateGeometry:
             unit = gap / max(np.linalg.norm(gap), 1e-9)
             thumb_pads.append(on_t + t_r * unit)
             finger_pads.append(on_f - f_r * unit)
-        out = (np.mean(thumb_pads, axis=0), np.mean(finger_pads, axis=0))
-        self._cache[template.name] = out
-        return out
+        return np.mean(thumb_pads, axis=0), np.mean(finger_pads, axis=0)
 
 
 class Synthesizer:
@@ -174,8 +270,9 @@ class Synthesizer:
         rule: DeriveRule = DeriveRule(),
         max_penetration: float = 0.002,
         contact_distance: float = 0.002,
-        placements_per_attempt: int = 4,
+        placements_per_attempt: int | None = None,
         squeeze_rule: str = "auto",
+        options: SynthOptions = SynthOptions(),
     ) -> None:
         self.obj = obj
         self.scene = GraspScene(obj.pieces)
@@ -191,7 +288,23 @@ class Synthesizer:
         self.aligned_roll_fraction = 0.75
         self.link_index = {link: i for i, link in enumerate(CONTACT_LINKS)}
         self.link_part = [finger_of_link(link) for link in CONTACT_LINKS]
-        self.placements_per_attempt = placements_per_attempt
+        self.options = options
+        self.placements_per_attempt = (
+            options.placements_per_attempt
+            if placements_per_attempt is None
+            else placements_per_attempt
+        )
+        self._pinch_starts: np.ndarray | None = None
+        if options.pinch_com_radius is not None:
+            # distance of the centre of mass from each point's inward normal line
+            rel = self.prox.centre - obj.points
+            unit = obj.normals / np.linalg.norm(obj.normals, axis=1, keepdims=True)
+            off = rel - np.sum(rel * unit, axis=1, keepdims=True) * unit
+            line = np.linalg.norm(off, axis=1)
+            starts = np.flatnonzero(line <= options.pinch_com_radius)
+            if len(starts) < 8:  # a shape with few such points: the closest few percent
+                starts = np.argsort(line)[: max(8, len(line) // 32)]
+            self._pinch_starts = starts
         if squeeze_rule not in ("auto", "template", "derive"):
             raise ValueError(f"squeeze_rule: 'auto', 'template' or 'derive', got {squeeze_rule!r}")
         self.squeeze_rule = squeeze_rule
@@ -212,7 +325,10 @@ class Synthesizer:
 
     def _place(self, template: GraspTemplate, rng: np.random.Generator, stats: AttemptStats):
         pts, nrm = self.obj.points, self.obj.normals
-        i = int(rng.integers(len(pts)))
+        if template.approach == "pinch" and self._pinch_starts is not None:
+            i = int(self._pinch_starts[rng.integers(len(self._pinch_starts))])
+        else:
+            i = int(rng.integers(len(pts)))
         q = np.zeros(POSE_DIM)
         q[7:] = template.open
         if template.approach == "palm":
@@ -235,6 +351,9 @@ class Synthesizer:
             stats.no_pair += 1
             return None, None
         p_th, p_f = (pts[i], pts[j]) if rng.random() < 0.5 else (pts[j], pts[i])
+        if self.options.pad_alignment:
+            width = float(np.linalg.norm(p_f - p_th))
+            thumb, finger = self.geometry.pads_at_width(template, width + PAD_CLEARANCE)
         t, quat = pinch_placement(p_th, p_f, thumb, finger, self.centroid, rng)
         q[:3], q[3:7] = t, quat
         away = -(quat_to_matrix(quat[None])[0] @ PALM_NORMAL)
@@ -267,78 +386,168 @@ class Synthesizer:
         rng = np.random.default_rng(seed)
         out = SynthResult()
         st = out.stats
-        t0 = time.perf_counter()
+        opts = self.options
+        t0, c0 = time.perf_counter(), time.process_time()
         wanted = [self.link_index[link] for link in template.contacts]
         for _ in range(attempts):
             st.attempts += 1
-            best = None
             # a few placements per attempt, closed kinematically (cheap); only the best goes on
             # to the simulator (expensive): the score counts touching hand parts and rewards
             # an opposing pair (thumb or palm against fingers), which holding needs
-            for _k in range(self.placements_per_attempt):
-                q, away = self._place(template, rng, st)
-                if q is None:
+            candidates = self._candidates(template, rng, wanted, st)
+            if not candidates:
+                st.contacts += 1
+                continue
+            # best first; equal scores keep their placement order (the first best is the
+            # original engine's choice)
+            ranked = sorted(candidates, key=lambda c: -c[0])
+            if opts.screen is None:
+                _, q, pre = ranked[0]
+                if self._is_duplicate(q, out.qpos):
+                    st.duplicate += 1
                     continue
+                self._simulate(template, q, pre, self._squeeze_of(q, template), out)
+                continue
+            self._screened_attempt(template, ranked, out)
+        st.time_s = time.perf_counter() - t0
+        st.cpu_s = time.process_time() - c0
+        return out
+
+    def _candidates(
+        self,
+        template: GraspTemplate,
+        rng: np.random.Generator,
+        wanted: list[int],
+        st: AttemptStats,
+    ) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        """(score, closed pose, pregrasp) of the attempt's placements that pass the contact
+        check, in placement order."""
+        out = []
+        for _k in range(self.placements_per_attempt):
+            c = time.process_time()
+            q, away = self._place(template, rng, st)
+            if q is not None:
                 q = self._clear(q, away)
                 if q is None:
                     st.collide += 1
-                    continue
-                # the approach is the synthesis's own: open pre-shape where it was placed clear
-                pre = q.copy()
-                q = close_fingers(q, template, self.prox)
-                res = self.prox.query(q[None])
-                near = res.distance[0] <= self.contact_distance
-                # the template's links are what it aims for; any links count towards holding
-                if (
-                    int(near.sum()) < template.min_contacts
-                    or not near[wanted].any()
-                    or res.max_penetration[0] > self.max_penetration
-                    or res.self_penetration[0] > 0.005
-                ):
-                    continue
-                parts = {self.link_part[i] for i in np.flatnonzero(near)}
-                score = len(parts) + 2 * (bool(parts & {"th", "palm"}) and len(parts) >= 2)
-                if best is None or score > best[0]:
-                    best = (score, q, pre)
-            if best is None:
-                st.contacts += 1
+            st.place_cpu_s += time.process_time() - c
+            if q is None:
                 continue
-            _, q, pre = best
-            if self._is_duplicate(q, out.qpos):
-                st.duplicate += 1
-                continue
-            if self.squeeze_rule == "template" or (
-                self.squeeze_rule == "auto" and template.approach == "palm"
+            c = time.process_time()
+            # the approach is the synthesis's own: open pre-shape where it was placed clear
+            pre = q.copy()
+            q = close_fingers(q, template, self.prox)
+            res = self.prox.query(q[None])
+            st.close_cpu_s += time.process_time() - c
+            near = res.distance[0] <= self.contact_distance
+            # the template's links are what it aims for; any links count towards holding
+            if (
+                int(near.sum()) < template.min_contacts
+                or not near[wanted].any()
+                or res.max_penetration[0] > self.max_penetration
+                or res.self_penetration[0] > 0.005
             ):
-                squeeze = self._squeeze(q, template)
-            else:
-                _, squeeze = derive_stages(q, self.prox, self.lower, self.upper, self.rule)
-            ts = time.perf_counter()
-            verdict = judge_grasp(
-                self.scene,
-                EvalItem(
-                    "candidate",
-                    self.obj.object_id,
-                    self.obj.mesh_path,
-                    self.obj.scale,
-                    q,
-                    pre,
-                    squeeze,
-                    template.name,
-                ),  # fmt: skip
-                self.protocol,
-                self.rule,
-                metrics=(),
-                lower=self.lower,
-                upper=self.upper,
-            )
-            st.sim_time_s += time.perf_counter() - ts
-            if verdict["success"]:
+                continue
+            parts = {self.link_part[i] for i in np.flatnonzero(near)}
+            score = len(parts) + 2 * (bool(parts & {"th", "palm"}) and len(parts) >= 2)
+            out.append((score, q, pre))
+        return out
+
+    def _squeeze_of(self, q: np.ndarray, template: GraspTemplate) -> np.ndarray:
+        if self.squeeze_rule == "template" or (
+            self.squeeze_rule == "auto" and template.approach == "palm"
+        ):
+            return self._squeeze(q, template)
+        _, squeeze = derive_stages(q, self.prox, self.lower, self.upper, self.rule)
+        return squeeze
+
+    def _screened_attempt(self, template: GraspTemplate, ranked: list, out: SynthResult) -> None:
+        """Screen the attempt's candidates best first; simulate the first that passes (only
+        the best one is tried without ``fallback``). With ``audit``, a rejected candidate is
+        simulated too, counted, and never kept."""
+        opts, st = self.options, out.stats
+        tried = ranked if opts.fallback else ranked[:1]
+        fresh = 0
+        for _, q, pre in tried:
+            if self._is_duplicate(q, out.qpos):
+                continue
+            fresh += 1
+            c = time.process_time()
+            squeeze = self._squeeze_of(q, template)
+            features = candidate_features(self.prox, q, squeeze, template)
+            accepted = opts.screen.accepts(features)
+            st.screen_cpu_s += time.process_time() - c
+            if accepted:
+                held = self._simulate(template, q, pre, squeeze, out, features)
+                if opts.audit:
+                    if held:
+                        st.audit_pass_kept += 1
+                    else:
+                        st.audit_fail_kept += 1
+                return
+            if opts.audit:
+                held = self._simulate(template, q, pre, squeeze, out, features, keep=False)
+                if held:
+                    st.audit_pass_rejected += 1
+                else:
+                    st.audit_fail_rejected += 1
+        if fresh:
+            st.screened += 1
+        else:
+            st.duplicate += 1
+
+    def _simulate(
+        self,
+        template: GraspTemplate,
+        q: np.ndarray,
+        pre: np.ndarray,
+        squeeze: np.ndarray,
+        out: SynthResult,
+        features: dict | None = None,
+        keep: bool = True,
+    ) -> bool:
+        """Judge one candidate with the force protocol; keep it if it holds (and ``keep``).
+        An audited run records the candidate's features and verdict."""
+        st = out.stats
+        ts, cs = time.perf_counter(), time.process_time()
+        verdict = judge_grasp(
+            self.scene,
+            EvalItem(
+                "candidate",
+                self.obj.object_id,
+                self.obj.mesh_path,
+                self.obj.scale,
+                q,
+                pre,
+                squeeze,
+                template.name,
+            ),  # fmt: skip
+            self.protocol,
+            self.rule,
+            metrics=(),
+            lower=self.lower,
+            upper=self.upper,
+        )
+        st.sim_time_s += time.perf_counter() - ts
+        held = bool(verdict["success"])
+        spent = time.process_time() - cs
+        if held:
+            st.sim_pass_cpu_s += spent
+        else:
+            st.sim_fail_cpu_s += spent
+        if not keep:
+            st.audit_sim_cpu_s += spent
+        if keep:
+            if held:
                 st.success += 1
                 out.qpos.append(q)
                 out.pregrasp.append(pre)
                 out.squeeze.append(squeeze)
             else:
                 st.sim_fail += 1
-        st.time_s = time.perf_counter() - t0
-        return out
+        if self.options.audit and features is not None:
+            out.audit.append(
+                {**features, "held": held, "kept": keep and held, "reason": verdict["reason"],
+                 "held_count": verdict.get("held_count"), "n_steps": verdict.get("n_steps")}
+            )  # fmt: skip
+        return held

@@ -10,7 +10,9 @@ killed half-way is simply redone (its partial output was never renamed into plac
 A worker that dies (``kill -9``, out of memory) does not hang the run: its unit runs again on a
 fresh worker, and a unit whose worker dies twice is left undone and listed in the report's
 ``failed_units`` with the reason, so a rerun of the same command tries it again
-(:mod:`dexter_lm.parallel`). Ctrl-C stops the parent and its workers at once.
+(:mod:`dexter_lm.parallel`). Ctrl-C stops the parent and its workers at once. The same units
+run on a Ray cluster with the ``ray`` backend: each unit is one actor task and writes its
+shards itself, so the output folder must be on storage every node sees.
 """
 
 from __future__ import annotations
@@ -24,13 +26,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from data_prep.objects.procedural import family_of
 from data_prep.objects.store import read_meta
-from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject
+from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject, SynthOptions
+from data_prep.synth.report import step_report
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.table import GraspTable, read_grasp_table, write_grasp_table
 from dexter_lm.hand.templates import TEMPLATES, get_template
 from dexter_lm.io.atomic import atomic_write_text
-from dexter_lm.parallel import TaskFailed, run_tasks
+from dexter_lm.parallel import Backend, TaskFailed, default_backend, run_tasks
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class Unit:
     chunk: int
     attempts: int
     seed: int
+    options: SynthOptions = SynthOptions()  # not in the seed: the same placements either way
 
     @property
     def stem(self) -> str:
@@ -58,6 +63,7 @@ def plan_units(
     chunks: int,
     attempts: int,
     seed: int,
+    options: SynthOptions = SynthOptions(),
 ) -> list[Unit]:
     for name in templates:
         get_template(name)
@@ -67,24 +73,25 @@ def plan_units(
     units = []
     for k in range(chunks):
         chunk = [
-            Unit(str(obj_dir), object_id, name, k, attempts, unit_seed(seed, object_id, name, k))
+            Unit(str(d), oid, name, k, attempts, unit_seed(seed, oid, name, k), options)
             for name in templates
-            for obj_dir, object_id in zip(object_dirs, ids)
+            for d, oid in zip(object_dirs, ids)
         ]
         order = np.random.default_rng(seed + k).permutation(len(chunk))
         units += [chunk[i] for i in order]
     return units
 
 
-_worker_cache: dict[str, Synthesizer] = {}
+_worker_cache: dict[tuple[str, SynthOptions], Synthesizer] = {}
 
 
-def _synthesizer(object_dir: str) -> Synthesizer:
-    if object_dir not in _worker_cache:
+def _synthesizer(object_dir: str, options: SynthOptions = SynthOptions()) -> Synthesizer:
+    key = (object_dir, options)
+    if key not in _worker_cache:
         if len(_worker_cache) >= 64:  # a few MB per scene; bound it for huge object sets
             _worker_cache.pop(next(iter(_worker_cache)))
-        _worker_cache[object_dir] = Synthesizer(SynthObject.from_store_dir(object_dir))
-    return _worker_cache[object_dir]
+        _worker_cache[key] = Synthesizer(SynthObject.from_store_dir(object_dir), options=options)
+    return _worker_cache[key]
 
 
 def _atomic_json(path: Path, payload: dict) -> None:
@@ -93,7 +100,7 @@ def _atomic_json(path: Path, payload: dict) -> None:
 
 def run_unit(unit: Unit, out_dir: str) -> dict:
     """Run one unit in this process; returns its statistics (also written to disk)."""
-    synth = _synthesizer(unit.object_dir)
+    synth = _synthesizer(unit.object_dir, unit.options)
     result = synth.run(get_template(unit.template), unit.attempts, unit.seed)
     base = Path(out_dir) / "shards" / unit.stem
     base.parent.mkdir(parents=True, exist_ok=True)
@@ -115,6 +122,8 @@ def run_unit(unit: Unit, out_dir: str) -> dict:
         write_grasp_table(base.with_suffix(".parquet"), table)
     stats = {"unit": unit.stem, "object_id": unit.object_id, "grasp_type": unit.template,
              "kept": n, **result.stats.to_dict()}  # fmt: skip
+    if result.audit:
+        stats["audit"] = result.audit
     _atomic_json(base.with_suffix(".json"), stats)
     return stats
 
@@ -129,12 +138,15 @@ def run_synthesis(
     workers: int = 2,
     progress: bool = True,
     timeout: float | None = None,
+    backend: Backend | None = None,
 ) -> dict:
     """Run every unit not yet done; merge all shards into ``grasps.parquet``; return a report.
 
-    With several workers, a unit whose worker dies twice (or runs past ``timeout`` seconds)
-    is left undone and listed in ``report["failed_units"]``; the rest of the run completes.
+    With several workers (or on Ray, ``backend``), a unit whose worker dies twice (or runs
+    past ``timeout`` seconds) is left undone and listed in ``report["failed_units"]``; the rest
+    of the run completes.
     """
+    backend = backend or default_backend()
     out_dir = Path(out_dir)
     (out_dir / "shards").mkdir(parents=True, exist_ok=True)
     todo = [u for u in units if not (out_dir / "shards" / f"{u.stem}.json").is_file()]
@@ -143,7 +155,7 @@ def run_synthesis(
                disable=not progress)  # fmt: skip
     kept = 0
     failed: list[dict] = []
-    if workers <= 1:
+    if workers <= 1 and backend.name == "local":
         for u in todo:
             kept += run_unit(u, str(out_dir))["kept"]
             bar.update()
@@ -151,8 +163,9 @@ def run_synthesis(
     else:
         tasks = [(u, str(out_dir)) for u in todo]
         for index, stats in run_tasks(
-            _run_unit_star, tasks, workers=workers, start_method="spawn", task_timeout=timeout
-        ):
+            _run_unit_star, tasks, workers=max(workers, 1), start_method="spawn",
+            task_timeout=timeout, backend=backend,
+        ):  # fmt: skip
             if isinstance(stats, TaskFailed):
                 failed.append({"unit": todo[index].stem, "reason": stats.reason,
                                "message": stats.message})  # fmt: skip
@@ -173,16 +186,18 @@ def merge_shards(
     ran_units: int = 0,
     failed_units: list[dict] | None = None,
 ) -> dict:
-    tables, per_type, total = [], {}, AttemptStats()
+    tables, per_type, per_family, total = [], {}, {}, AttemptStats()
     objects_with_grasps = set()
     for u in units:
         stats_path = out_dir / "shards" / f"{u.stem}.json"
         if not stats_path.is_file():
             continue
         stats = json.loads(stats_path.read_text())
-        st = AttemptStats(**{k: stats[k] for k in AttemptStats.__dataclass_fields__})
+        # .get: shards written before a statistic existed count it as 0
+        st = AttemptStats(**{k: stats.get(k, 0) for k in AttemptStats.__dataclass_fields__})
         total.add(st)
         per_type.setdefault(u.template, AttemptStats()).add(st)
+        per_family.setdefault(family_of(u.object_id), AttemptStats()).add(st)
         if stats["kept"]:
             tables.append(read_grasp_table(out_dir / "shards" / f"{u.stem}.parquet"))
             objects_with_grasps.add(u.object_id)
@@ -203,6 +218,7 @@ def merge_shards(
             name: {**st.to_dict(), "yield": st.success / max(st.attempts, 1)}
             for name, st in sorted(per_type.items())
         },
+        **step_report(total, per_family),
     }
     if failed_units:
         report["failed_units"] = failed_units
