@@ -38,9 +38,10 @@ def _load(path: Path) -> dict:
     return data
 
 
-def design(model_dir: str | Path) -> tuple[str, int | None]:
+def design(model_dir: str | Path) -> tuple[str, int | str | None]:
     """A model's design in words (the options that differ from the paper's format) and its
-    training steps, from the run config saved with it."""
+    training steps (``"800 of 1600"`` for a checkpoint before the run's end), from the run
+    config saved with it."""
     cfg_path = Path(model_dir) / "run_config.yaml"
     if not cfg_path.is_file():
         return "?", None
@@ -62,6 +63,11 @@ def design(model_dir: str | Path) -> tuple[str, int | None]:
             parts.append(f"{key.replace('_', ' ')} {value:g}" if isinstance(value, float)
                          else f"{key.replace('_', ' ')} {value}")  # fmt: skip
     steps = (cfg.get("train") or {}).get("steps")
+    folder = Path(model_dir)
+    if folder.name == "pretrained_model" and folder.parent.name.isdigit():
+        done = int(folder.parent.name)  # a checkpoint of the run: its own step
+        if steps is not None and done != steps:
+            return ", ".join(parts), f"{done} of {steps}"
     return ", ".join(parts), steps
 
 

@@ -16,11 +16,17 @@ model:
   point_hidden: 256
   coord_scale: 10.0
   attn_implementation: sdpa
+  action_layout: solved29
+  point_normals: false
+  retrieval: false
+  numeric_bins: false
 data:
   split: train
   with_contacts: true
   shuffle_contacts: true
-  position_dropout: 0.5
+  position_dropout: 0.0
+  rotation_augment: none
+  grasp_type_prompt: 0.0
 optim:
   lr: 0.001
   betas:
@@ -28,17 +34,18 @@ optim:
   - 0.95
   eps: 1.0e-08
   weight_decay: 1.0e-10
-  warmup_steps: 150
+  warmup_steps: 100
   scheduler: cosine
   grad_clip: 1.0
 train:
-  steps: 1600
+  steps: 900
   batch_size: 16
   grad_accum: 1
   mixed_precision: 'no'
   gradient_checkpointing: false
   seed: 0
   log_every: 10
-  save_every: 250
+  save_every: 150
   keep_checkpoints: 2
   num_threads: 1
+  bin_label_sigma: 1.0
