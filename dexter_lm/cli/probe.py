@@ -3,11 +3,12 @@
 Per split (default seen_val and unseen_obj):
 
 - **teacher-forced** (``tf_rows`` rows): the reference answer in context, the model's most likely
-  token at every answer position. The action is decoded from the reference contacts and the
-  predicted action tokens (for an anchored model, the palm position is solved from those
-  contacts exactly as at generation), so the errors say how well the model writes a grasp
-  given the contacts: palm translation (mm), palm rotation (deg), joints (mean |Δ|, rad), and
-  the contact positions it writes after the reference link tokens (mm);
+  bin at every position or action bin of the answer (among that family's bins, as constrained
+  decoding writes them). The action is decoded from the reference contacts and the predicted
+  action tokens (for an anchored or solved model, the palm pose is solved from those contacts
+  and the predicted tokens exactly as at generation), so the errors say how well the model
+  writes a grasp given the contacts: palm translation (mm), palm rotation (deg), joints (mean
+  |Δ|, rad), and the contact positions it writes after the reference link tokens (mm);
 - **sampled** (``rows`` rows, one sample each at temperature 1, the row's instruction): the
   error of the sampled grasp to the nearest reference grasp of the same object, and the raw
   force-protocol success of that one sample (no refinement), optionally also refined.
@@ -50,6 +51,8 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
     """Errors of the model's most likely answer tokens with the reference answer in context."""
     pos_ids = set(processor.ids.pos_bins)
     act_ids = set(processor.ids.action_bins)
+    pos_index = torch.tensor(list(processor.ids.pos_bins))
+    act_index = torch.tensor(list(processor.ids.action_bins))
     t_err, r_err, j_err, c_err = [], [], [], []
     rng = np.random.default_rng(0)
     for start in range(0, len(rows), batch):
@@ -72,7 +75,11 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
                 attention_mask=b["attention_mask"],
                 **extra,
             ).logits
-        pred = logits[:, :-1].argmax(-1)  # predicts position t + 1
+        # position t predicts token t + 1; at a slot the answer fills with a position (or an
+        # action) bin, the most likely bin of that family, as constrained decoding writes it
+        # (an unconstrained argmax could name another kind of token there)
+        pos_pick = pos_index[logits[:, :-1][..., pos_index].argmax(-1)]
+        act_pick = act_index[logits[:, :-1][..., act_index].argmax(-1)]
         for k, (r, ex) in enumerate(zip(chunk, examples)):
             ids = list(ex["input_ids"])
             start_answer = next(i for i, lab in enumerate(ex["labels"]) if lab != -100)
@@ -80,12 +87,11 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
             pos_true, pos_pred = [], []
             for i in range(start_answer, len(ids)):
                 tok = ids[i]
-                guess = int(pred[k, i - 1])
                 if tok in act_ids:
-                    mixed[i] = guess if guess in act_ids else tok
+                    mixed[i] = int(act_pick[k, i - 1])
                 elif tok in pos_ids:
                     pos_true.append(tok)
-                    pos_pred.append(guess if guess in pos_ids else tok)
+                    pos_pred.append(int(pos_pick[k, i - 1]))
             g = processor.decode(mixed[start_answer:], ex["centre"])
             ref = np.asarray(r["grasp"], np.float64)
             t_err.append(np.linalg.norm(g.action[:3] - ref[:3]))
