@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import ray
-from ray.exceptions import GetTimeoutError, RayActorError, WorkerCrashedError
+from ray.exceptions import RayActorError, WorkerCrashedError
 
 from dexter_lm.parallel_outcomes import BackendError, TaskError, TaskFailed
 
@@ -110,16 +110,25 @@ def connect(address: str | None, workers: int) -> None:
 @dataclass
 class _Slot:
     actor: Any
-    pid_ref: Any
+    pid_ref: Any  # the actor's first reply: it has started
+    process: str | None = None  # its process id, once that reply is in
     task: tuple[int, Any, int] | None = None  # (index, task, attempts so far)
     ref: Any = None
     started: float = 0.0
 
     def pid(self) -> str:
-        try:
-            return str(ray.get(self.pid_ref, timeout=0))
-        except (GetTimeoutError, RayActorError, WorkerCrashedError):
-            return "?"
+        return self.process or "?"
+
+
+def _init_error(err: Exception) -> TaskError | None:
+    """The error to raise for an actor that never started (its initializer raised, or it could
+    not load the task function): a fresh one would fail the same way."""
+    if not getattr(err, "actor_init_failed", False):
+        return None
+    return TaskError(
+        f"a Ray worker could not start (on a cluster, every node needs the project installed): "
+        f"{err}"
+    )
 
 
 def run_tasks_ray(
@@ -168,7 +177,22 @@ def run_tasks_ray(
         while queue or any(s.task is not None for s in slots):
             if not slots:
                 start()
-            for slot in [s for s in slots if s.task is None]:
+            # a task goes only to an actor that has started and told its process id: the
+            # task's time limit then counts its run, not a wait for room on the cluster, and
+            # an actor killed in the task is named in the message
+            waiting = [s for s in slots if s.process is None]
+            if waiting:
+                ready, _ = ray.wait([s.pid_ref for s in waiting], num_returns=len(waiting),
+                                    timeout=0)  # fmt: skip
+                for slot in (s for s in waiting if s.pid_ref in set(ready)):
+                    try:
+                        slot.process = str(ray.get(slot.pid_ref))
+                    except (RayActorError, WorkerCrashedError) as err:
+                        init = _init_error(err)
+                        if init is not None:
+                            raise init from None
+                        slot.process = "?"  # died at once: its task will say so
+            for slot in [s for s in slots if s.task is None and s.process is not None]:
                 if not queue:
                     break
                 slot.task = queue.popleft()
@@ -176,12 +200,13 @@ def run_tasks_ray(
                 slot.started = time.monotonic()
             busy = [s for s in slots if s.task is not None]
             timeout = None
-            if task_timeout is not None:
+            if task_timeout is not None and busy:
                 now = time.monotonic()
                 timeout = max(0.0, min(s.started + task_timeout - now for s in busy))
             refs = [s.ref for s in busy]
-            ray.wait(refs, num_returns=1, timeout=timeout)
-            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0)
+            waiting = [s.pid_ref for s in slots if s.process is None]
+            ray.wait(refs + waiting, num_returns=1, timeout=timeout)
+            ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0) if refs else ([], [])
             done = set(ready)
             for slot in busy:
                 out = None
@@ -189,13 +214,9 @@ def run_tasks_ray(
                     try:
                         ok, value = ray.get(slot.ref)
                     except (RayActorError, WorkerCrashedError) as err:
-                        if getattr(err, "actor_init_failed", False):
-                            # the worker never started: its initializer raised, or it could
-                            # not load the task function; a fresh worker would fail the same
-                            raise TaskError(
-                                f"task {slot.task[0]}: a Ray worker could not start (on a "
-                                f"cluster, every node needs the project installed): {err}"
-                            ) from None
+                        init = _init_error(err)
+                        if init is not None:
+                            raise init from None
                         cause = str(err).strip().splitlines()[0] if str(err).strip() else ""
                         out = lost(
                             slot,
