@@ -57,6 +57,7 @@ def test_spec_layouts_agree_with_joint_names():
         "dexgys28": 28,
         "dexonomy29": 29,
         "anchored29": 29,
+        "solved29": 29,
     }
 
 
