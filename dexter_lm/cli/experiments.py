@@ -29,7 +29,12 @@ from tqdm.auto import tqdm
 
 from data_prep.dataset import load_grasp_dataset
 from data_prep.dataset.objects import cloud_from_mesh
-from dexter_lm.cli.headline import HEADLINE_BEGIN, HEADLINE_END, check_headline_markers
+from dexter_lm.cli.headline import (
+    HEADLINE_BEGIN,
+    HEADLINE_END,
+    check_headline_markers,
+    replace_marked_block,
+)
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import STEER_WITHIN
@@ -645,11 +650,8 @@ def headline_table(results: dict) -> str:
 
 def update_readme(path: Path, results: dict) -> None:
     """Replace the headline block of ``path`` (between the two marker comments)."""
-    text = check_headline_markers(path)
-    head, rest = text.split(HEADLINE_BEGIN, 1)
-    _, tail = rest.split(HEADLINE_END, 1)
-    block = f"{HEADLINE_BEGIN}\n{headline_table(results)}{HEADLINE_END}"
-    atomic_write_text(path, head + block + tail)
+    check_headline_markers(path)
+    replace_marked_block(path, HEADLINE_BEGIN, HEADLINE_END, headline_table(results))
 
 
 # what each row of the tables is (the results page's legend)

@@ -19,3 +19,14 @@ def check_headline_markers(path: Path) -> str:
     if HEADLINE_BEGIN not in text or HEADLINE_END not in text:
         raise ValueError(f"--readme: {str(path)!r} has no headline markers ({HEADLINE_BEGIN!r})")
     return text
+
+
+def replace_marked_block(path: Path, begin: str, end: str, block: str) -> None:
+    """Write ``block`` between the ``begin`` and ``end`` markers of ``path`` (kept), atomically;
+    the caller has checked that both markers are there."""
+    from dexter_lm.io.atomic import atomic_write_text
+
+    path = Path(path)
+    head, rest = path.read_text(encoding="utf-8").split(begin, 1)
+    _, tail = rest.split(end, 1)
+    atomic_write_text(path, f"{head}{begin}\n{block}{end}{tail}")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from dexter_lm.io.atomic import atomic_write_text
+from dexter_lm.cli.headline import replace_marked_block
 
 TABLE_BEGIN = "<!-- dexter probe: ablation (written by `dexter probe --compare ... --docs`) -->"
 TABLE_END = "<!-- end of ablation -->"
@@ -108,6 +108,4 @@ def write_table(doc: Path, table: str) -> None:
     text = doc.read_text(encoding="utf-8")
     if TABLE_BEGIN not in text or TABLE_END not in text:
         raise ValueError(f"--docs: {str(doc)!r} has no ablation markers ({TABLE_BEGIN!r})")
-    head, rest = text.split(TABLE_BEGIN, 1)
-    _, tail = rest.split(TABLE_END, 1)
-    atomic_write_text(doc, f"{head}{TABLE_BEGIN}\n{table}{TABLE_END}{tail}")
+    replace_marked_block(doc, TABLE_BEGIN, TABLE_END, table)
