@@ -235,6 +235,8 @@ def _sample(
         **numeric,
     )
     prompt_cache, prompt_logits = out.cache, out.logits[:, -1].float()
+    pointer = model.pointer
+    prompt_memory = out.pointer_memory
     d = processor.grasp_tokenizer.action_dim
     limit = max_new_tokens or (3 + 4 * len(processor.spec.links) + d + 3)
     top_p_warp = TopPLogitsWarper(top_p) if top_p < 1 else None
@@ -256,6 +258,10 @@ def _sample(
         )
         grammar.force(head)
         tracker = BinSlotTracker(processor, b, prompt + head) if processor.bin_features else None
+        pointer_kw = {}
+        if pointer is not None:  # the pointer reads the last three tokens; its memory per row
+            window = torch.tensor([(prompt + head)[-3:]] * b, dtype=torch.long, device=device)
+            memory = tuple(m.repeat_interleave(b, dim=0) for m in prompt_memory)
         steps: list[torch.Tensor] = []  # (b,) sampled ids per step
         ended = torch.zeros(b, dtype=torch.bool)
         tail: list[int] = []
@@ -296,8 +302,12 @@ def _sample(
                     "bin_slots": sl[:, None].to(device),
                     "bin_values": va[:, None].to(device),
                 }
+            if pointer is not None:
+                window = torch.cat([window[:, 1:], tok[:, None].to(device)], dim=1)
+                pointer_kw = {"pointer_memory": memory,
+                              "pointer_state": pointer.state(window)[:, -1:]}  # fmt: skip
             logits = model(input_ids=tok[:, None].to(device), cache=cache, use_cache=True,
-                           **numeric).logits  # fmt: skip
+                           **numeric, **pointer_kw).logits  # fmt: skip
             logits = logits[:, -1]
         sampled = torch.stack(steps, 1).tolist() if steps else [[] for _ in range(b)]
         all_ids += [list(head) + row + tail for row in sampled]

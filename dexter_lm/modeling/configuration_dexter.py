@@ -91,15 +91,40 @@ class DexterConfig(PreTrainedConfig):
     # field it is), so neighbouring bins share what they learn; 0 slots: off
     num_bin_slots: int = 0
     bin_frequencies: int = 8
+    # the contact pointer (modeling/contact_pointer.py): contact-position bins may be copied
+    # from the input points. Off when ``pointer_pos_bin_ids`` is empty; the bins' range per
+    # axis (the processor's centred frame, metres), the ids of the position-bin and link
+    # tokens, the copy kernel's width (metres) and the attention width come with it
+    pointer_dim: int = 64
+    pointer_sigma: float = 0.003
+    pointer_pos_bin_ids: list | None = None
+    pointer_link_ids: list | None = None
+    pointer_bin_lo: list | None = None
+    pointer_bin_hi: list | None = None
 
     def __post_init__(self, **kwargs):
         super().__post_init__(**kwargs)
         if self.num_bin_slots < 0 or self.bin_frequencies < 1:
             raise ValueError(f"num_bin_slots / bin_frequencies: invalid ({self.num_bin_slots}, "
                              f"{self.bin_frequencies})")  # fmt: skip
+        if self.pointer_pos_bin_ids:
+            if not (self.pointer_link_ids and self.pointer_bin_lo and self.pointer_bin_hi):
+                raise ValueError(
+                    "pointer_*: the contact pointer needs pointer_link_ids, "
+                    "pointer_bin_lo and pointer_bin_hi beside pointer_pos_bin_ids"
+                )
+            if len(self.pointer_bin_lo) != 3 or len(self.pointer_bin_hi) != 3:
+                raise ValueError("pointer_bin_lo / pointer_bin_hi: three values (x, y, z)")
+            if not self.pointer_sigma > 0 or self.pointer_dim < 1:
+                raise ValueError(f"pointer_sigma / pointer_dim: invalid ({self.pointer_sigma}, "
+                                 f"{self.pointer_dim})")  # fmt: skip
         if self.vision_pad_token_id < 0:
             raise ValueError(f"vision_pad_token_id: must be >= 0, got {self.vision_pad_token_id}")
         self.tie_word_embeddings = bool(getattr(self.text_config, "tie_word_embeddings", False))
+
+    @property
+    def contact_pointer(self) -> bool:
+        return bool(self.pointer_pos_bin_ids)
 
     @property
     def num_visual_tokens(self) -> int:

@@ -24,6 +24,7 @@ from transformers.cache_utils import Cache
 from transformers.utils import ModelOutput
 
 from dexter_lm.modeling.configuration_dexter import DexterConfig, DexterPointEncoderConfig
+from dexter_lm.modeling.contact_pointer import ContactPointer
 from dexter_lm.modeling.point_encoder import build_point_encoder
 from dexter_lm.modeling.prefix_mask import prefix_attention_mask
 
@@ -33,6 +34,9 @@ class DexterOutput(ModelOutput):
     loss: torch.Tensor | None = None
     logits: torch.Tensor | None = None
     cache: Cache | None = None
+    # the contact pointer's keys and point coordinates, from the chunk that read the points;
+    # pass them back (repeated per sample) with each later decoding step
+    pointer_memory: tuple[torch.Tensor, torch.Tensor] | None = None
     hidden_states: tuple[torch.Tensor, ...] | None = None
     attentions: tuple[torch.Tensor, ...] | None = None
 
@@ -120,6 +124,21 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             if config.num_bin_slots
             else None
         )
+        self.pointer = (
+            ContactPointer(
+                config.text_config.hidden_size,
+                config.pointer_dim,
+                config.pointer_sigma,
+                list(config.pointer_bin_lo),
+                list(config.pointer_bin_hi),
+                list(config.pointer_pos_bin_ids),
+                list(config.pointer_link_ids),
+                config.text_config.vocab_size,
+                float(config.point_config.coord_scale),
+            )
+            if config.contact_pointer
+            else None
+        )
         self.post_init()
 
     # -- plumbing the HF helpers expect -----------------------------------------------------
@@ -175,12 +194,19 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
         logits_to_keep: int = 0,
         bin_slots: torch.LongTensor | None = None,
         bin_values: torch.Tensor | None = None,
+        pointer_memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        pointer_state: torch.LongTensor | None = None,
         **kwargs,
     ) -> DexterOutput:
         """``points`` (B, P, 3) in the processor's centred frame, or ``visual_features``
         (B, N, H) already encoded by :meth:`encode_points`; ``labels`` (B, L), -100 = no loss.
 
         The loss is next-token cross-entropy: ``logits[:, t]`` predicts ``labels[:, t + 1]``.
+
+        With the contact pointer, the chunk that reads ``points`` returns ``pointer_memory``;
+        later chunks (decoding with a cache) pass it back with ``pointer_state`` (B, L, 3), the
+        :func:`~dexter_lm.modeling.contact_pointer.pointer_state` of their tokens, which needs
+        the tokens before the chunk (a chunk that starts the sequence computes its own).
         """
         if input_ids is None and inputs_embeds is None:
             raise ValueError("forward: pass input_ids or inputs_embeds")
@@ -201,7 +227,14 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
                 raise ValueError("forward: points need input_ids to find the <|vision_pad|> rows")
             if cache is not None and cache.get_seq_length() > 0:
                 raise ValueError("forward: points must come with the first chunk (empty cache)")
-            visual = self.encode_points(points) if points is not None else visual_features
+            if points is not None:
+                tokens, centres = self.point_encoder(points, return_centres=True)
+                visual = self.projector(tokens)
+            else:
+                if self.pointer is not None:
+                    raise ValueError("forward: this model's contact pointer reads the points; "
+                                     "pass points, not visual_features")  # fmt: skip
+                visual = visual_features
             inputs_embeds, is_vis = self.merge_visual_tokens(input_ids, inputs_embeds, visual)
             mask = prefix_attention_mask(is_vis, attention_mask, dtype=inputs_embeds.dtype)
         if position_ids is None and attention_mask is not None and attention_mask.ndim == 2:
@@ -218,9 +251,25 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             **kwargs,
         )
         hidden = out.last_hidden_state  # (B, L, H)
+        if self.pointer is not None:
+            if points is not None:
+                vis = hidden[is_vis].view(hidden.shape[0], -1, hidden.shape[-1])
+                pointer_memory = self.pointer.memory(points, centres, vis)
+            if pointer_memory is None:
+                raise ValueError("forward: a later decoding chunk needs the pointer_memory the "
+                                 "first chunk returned")  # fmt: skip
+            if pointer_state is None:
+                if input_ids is None or (cache is not None and cache.get_seq_length() >
+                                         input_ids.shape[1]):  # fmt: skip
+                    raise ValueError("forward: a later decoding chunk needs its pointer_state")
+                pointer_state = self.pointer.state(input_ids)
         if labels is None and logits_to_keep:
             hidden = hidden[:, -logits_to_keep:]
+            if pointer_state is not None:
+                pointer_state = pointer_state[:, -logits_to_keep:]
         logits = self.get_output_embeddings()(hidden)  # (B, L, V)
+        if self.pointer is not None:
+            logits = self.pointer(hidden, logits, pointer_state, pointer_memory)
         loss = None
         if labels is not None:
             loss = F.cross_entropy(
@@ -232,6 +281,7 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             loss=loss,
             logits=logits,
             cache=out.cache if use_cache else None,
+            pointer_memory=pointer_memory if self.pointer is not None else None,
             hidden_states=getattr(out, "hidden_states", None),
             attentions=getattr(out, "attentions", None),
         )

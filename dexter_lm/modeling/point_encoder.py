@@ -57,7 +57,9 @@ def knn_group(
 
 
 class PointEncoder(nn.Module):
-    """Interface: ``forward(points (B, P, 3) float) -> tokens (B, num_tokens, out_dim)``."""
+    """Interface: ``forward(points (B, P, 3) float) -> tokens (B, num_tokens, out_dim)``;
+    ``forward(points, return_centres=True)`` also gives each token's centre (B, N, 3), which
+    the contact pointer needs (an encoder without centres cannot serve a pointer model)."""
 
     out_dim: int
     num_tokens: int
@@ -82,7 +84,9 @@ class GroupedPointNetEncoder(PointEncoder):
         )
         self.norm = nn.LayerNorm(self.out_dim)
 
-    def forward(self, points: torch.Tensor) -> torch.Tensor:
+    def forward(self, points: torch.Tensor, return_centres: bool = False):
+        """Visual tokens (B, N, C); with ``return_centres`` also their centres (B, N, 3), in
+        the points' own units."""
         c = self.in_features
         if points.ndim != 3 or points.shape[-1] != c:
             raise ValueError(f"points: expected shape (B, P, {c}), got {tuple(points.shape)}")
@@ -93,8 +97,8 @@ class GroupedPointNetEncoder(PointEncoder):
         extra = points[..., 3:].float() if c > 3 else None  # (B, P, 3) normals
         groups = knn_group(x, centres, self.group_size, extra)  # (B, N, k, c)
         feats = self.point_mlp(groups).amax(dim=2)  # (B, N, dims[-1])
-        tokens = self.group_proj(feats) + self.pos_mlp(centres)  # (B, N, C)
-        return self.norm(tokens)
+        tokens = self.norm(self.group_proj(feats) + self.pos_mlp(centres))  # (B, N, C)
+        return (tokens, centres / self.coord_scale) if return_centres else tokens
 
 
 POINT_ENCODERS: dict[str, type[PointEncoder]] = {"pointnet_groups": GroupedPointNetEncoder}

@@ -115,7 +115,24 @@ def model_config(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterCo
         text_config=text,
         vision_pad_token_id=processor.vision_pad_id,
         num_bin_slots=processor.num_bin_slots if processor.bin_features else 0,
+        **(pointer_fields(model_cfg, processor) if model_cfg.contact_pointer else {}),
     )
+
+
+def pointer_fields(model_cfg: ModelConfig, processor: DexterProcessor) -> dict:
+    """The contact pointer's part of the model config: the position bins' range (the
+    processor's centred frame) and the token ids it reads and writes."""
+    if not processor.with_contacts:
+        raise ValueError("model.contact_pointer: needs contacts in the answer "
+                         "(data.with_contacts=true)")  # fmt: skip
+    stats = processor.grasp_tokenizer.stats
+    return {
+        "pointer_sigma": float(model_cfg.pointer_sigma),
+        "pointer_pos_bin_ids": [int(i) for i in processor.ids.pos_bins],
+        "pointer_link_ids": [int(i) for i in processor.ids.links],
+        "pointer_bin_lo": [float(v) for v in stats.contact_min],
+        "pointer_bin_hi": [float(v) for v in stats.contact_max],
+    }
 
 
 def build_model(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterForGraspGeneration:
@@ -127,6 +144,7 @@ def build_model(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterFor
             cfg.point_config,
             vocab_size=processor.vocab_size,
             vision_pad_token_id=processor.vision_pad_id,
+            **(pointer_fields(model_cfg, processor) if model_cfg.contact_pointer else {}),
         )
     else:
         model = DexterForGraspGeneration(model_config(model_cfg, processor))

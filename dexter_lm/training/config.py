@@ -60,6 +60,10 @@ class ModelConfig:
     retrieval: bool = False
     # numbers as numbers: bin tokens' embeddings also carry their value and slot
     numeric_bins: bool = False
+    # the contact pointer: contact positions may be copied from the input points (attention
+    # over the cloud), so a written contact lies on the surface the model read
+    contact_pointer: bool = False
+    pointer_sigma: float = 0.003  # metres: the copy's spread around a point
 
     def __post_init__(self) -> None:
         for name in (
@@ -81,6 +85,10 @@ class ModelConfig:
             self.num_kv_heads,
             f"must divide model.num_heads ({self.num_heads})",
         )
+        _require(
+            isinstance(self.pointer_sigma, (int, float)) and 0 < self.pointer_sigma < 0.05,
+            "model.pointer_sigma", self.pointer_sigma, "expected metres in (0, 0.05)",
+        )  # fmt: skip
         _require(
             self.num_visual_tokens <= self.num_points,
             "model.num_visual_tokens",

@@ -1,0 +1,184 @@
+"""The contact pointer: contact positions copied from the object's own points.
+
+A small LM learns slowly to write an absolute coordinate from visual tokens, yet a contact
+point lies on the object's surface, and the cloud the model reads is that surface. So at each
+contact-position bin the model may also *point*: attention from the current state over every
+input point gives weights alpha_i, and the bins of the axis being written get the mass
+``sum_i alpha_i K(bin | p_i)``, a Gaussian of width ``sigma`` around each point's coordinate
+(pointer-generator style, See et al. 2017). A gate mixes that with the LM's own distribution,
+so a position off the cloud can still be written. At the y and z bins the weights are also
+multiplied by how well each point agrees with the coordinates already written, so the three
+bins of a contact describe one point of the cloud: ``p(x, y, z) = sum_i alpha_i K(x|p_i) K(y|p_i)
+K(z|p_i)``.
+
+The token format is unchanged: the pointer only changes the probabilities of the position-bin
+tokens, so decoding, steering, the grammar and every layout work as before, and a decoded
+contact is still the bin centre the model wrote.
+
+Each point's key is built from the contextual state of the visual token whose centre is
+nearest to it (the LM's last layer at that token) and from the point's own coordinates, so
+points of one patch can still be told apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+NO_AXIS = -1
+
+
+def pointer_state(
+    ids: torch.Tensor, pos_lookup: torch.Tensor, is_link: torch.Tensor
+) -> torch.Tensor:
+    """(B, L) token ids → (B, L, 3) ``[axis, x bin, y bin]`` of the token that comes *next*.
+
+    ``axis`` is 0/1/2 where the next token may be a contact position's x/y/z bin (after a link
+    token; after a link and one bin; after a link and two bins), else -1; the bins are those
+    already written for that contact (-1 where none). ``pos_lookup`` (V,) maps a position-bin
+    token id to its bin (-1 for other ids); ``is_link`` (V,) marks the link tokens.
+    """
+    ids = ids.long()
+    pos = pos_lookup[ids]  # (B, L)
+    link = is_link[ids]
+    b, n = ids.shape
+    none = torch.full((b, 1), NO_AXIS, dtype=torch.long, device=ids.device)
+    no_link = torch.zeros((b, 1), dtype=torch.bool, device=ids.device)
+    pos1 = torch.cat([none, pos[:, :-1]], dim=1)  # the token before
+    link1 = torch.cat([no_link, link[:, :-1]], dim=1)
+    link2 = torch.cat([no_link, no_link, link[:, :-2]], dim=1)[:, :n]
+    axis = torch.full_like(ids, NO_AXIS)
+    bx = torch.full_like(ids, NO_AXIS)
+    by = torch.full_like(ids, NO_AXIS)
+    axis[link] = 0
+    second = (pos >= 0) & link1
+    axis[second] = 1
+    bx[second] = pos[second]
+    third = (pos >= 0) & (pos1 >= 0) & link2
+    axis[third] = 2
+    bx[third] = pos1[third]
+    by[third] = pos[third]
+    return torch.stack([axis, bx, by], dim=-1)
+
+
+class ContactPointer(nn.Module):
+    """Mixes the LM's position-bin distribution with one copied from the input points."""
+
+    def __init__(
+        self,
+        hidden: int,
+        dim: int,
+        sigma: float,
+        bin_lo: list[float],
+        bin_hi: list[float],
+        pos_bin_ids: list[int],
+        link_ids: list[int],
+        vocab_size: int,
+        coord_scale: float,
+    ) -> None:
+        super().__init__()
+        self.dim = int(dim)
+        self.coord_scale = float(coord_scale)
+        self.query = nn.Linear(hidden, dim)
+        self.key = nn.Linear(hidden, dim)
+        self.key_pos = nn.Sequential(nn.Linear(3, dim), nn.GELU(), nn.Linear(dim, dim))
+        self.gate = nn.Linear(hidden, 1)
+        # plain floats first: under from_pretrained the module is built on the meta device,
+        # and these buffers are then read back from the checkpoint
+        n_bins = len(pos_bin_ids)
+        width = [(h - lo) / n_bins for lo, h in zip(bin_lo, bin_hi, strict=True)]
+        self.sigma = float(sigma)
+        self.register_buffer("lo", torch.tensor(bin_lo, dtype=torch.float32))
+        self.register_buffer("width", torch.tensor(width, dtype=torch.float32))
+        centres = [[lo + (k + 0.5) * w for k in range(n_bins)] for lo, w in zip(bin_lo, width)]
+        self.register_buffer("centres", torch.tensor(centres, dtype=torch.float32))  # (3, NB)
+        self.register_buffer("pos_ids", torch.tensor(pos_bin_ids, dtype=torch.long))
+        lookup = [NO_AXIS] * vocab_size
+        for k, i in enumerate(pos_bin_ids):
+            lookup[i] = k
+        self.register_buffer("pos_lookup", torch.tensor(lookup, dtype=torch.long))
+        link = [False] * vocab_size
+        for i in link_ids:
+            link[i] = True
+        self.register_buffer("is_link", torch.tensor(link, dtype=torch.bool))
+        # the copy's smoothing kernel per axis, in bins (the axes' bin widths differ)
+        half = int(math.ceil(4 * self.sigma / min(width)))
+        kernels = []
+        for w in width:
+            k = [math.exp(-0.5 * (o * w / self.sigma) ** 2) for o in range(-half, half + 1)]
+            kernels.append([v / sum(k) for v in k])
+        kernels_t = torch.tensor(kernels, dtype=torch.float32)[:, None, None]
+        self.register_buffer("kernels", kernels_t)  # (3, 1, 1, 2 half + 1)
+        # the gate starts mostly on the copy: the LM's own bins are the fallback
+        self.gate_offset = -2.0
+
+    def state(self, ids: torch.Tensor) -> torch.Tensor:
+        return pointer_state(ids, self.pos_lookup, self.is_link)
+
+    def memory(
+        self, points: torch.Tensor, centres: torch.Tensor, visual_hidden: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys (B, P, d) and coordinates (B, P, 3) of the points; ``centres`` (B, N, 3) are the
+        visual tokens' centres, ``visual_hidden`` (B, N, H) their last-layer states."""
+        xyz = points[..., :3].float()
+        nearest = torch.cdist(xyz, centres.float()).argmin(dim=-1)  # (B, P)
+        rows = torch.arange(xyz.shape[0], device=xyz.device)[:, None]
+        keys = self.key(visual_hidden[rows, nearest]) + self.key_pos(xyz * self.coord_scale)
+        return keys, xyz
+
+    def forward(
+        self,
+        hidden: torch.Tensor,
+        logits: torch.Tensor,
+        state: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor],
+    ) -> torch.Tensor:
+        """``logits`` (B, L, V) with the rows where a position bin may come next replaced by
+        the log-probabilities of the mixture (a softmax of them is the mixture itself)."""
+        axis = state[..., 0]
+        rows = axis >= 0
+        if not bool(rows.any()):
+            return logits
+        keys, xyz = memory
+        b_idx, t_idx = rows.nonzero(as_tuple=True)
+        h = hidden[b_idx, t_idx].float()  # (M, H)
+        a = axis[b_idx, t_idx]  # (M,)
+        bx = state[b_idx, t_idx, 1]
+        by = state[b_idx, t_idx, 2]
+        q = self.query(h)  # (M, d)
+        k = keys[b_idx].float()  # (M, P, d)
+        p = xyz[b_idx]  # (M, P, 3)
+        score = torch.einsum("md,mpd->mp", q, k) / math.sqrt(self.dim)
+        # agreement with the coordinates this contact already has
+        inv = 0.5 / self.sigma**2
+        has_x = bx >= 0
+        if bool(has_x.any()):
+            cx = self.centres[0][bx.clamp(min=0)]
+            score = score - has_x[:, None] * inv * (p[..., 0] - cx[:, None]) ** 2
+        has_y = by >= 0
+        if bool(has_y.any()):
+            cy = self.centres[1][by.clamp(min=0)]
+            score = score - has_y[:, None] * inv * (p[..., 1] - cy[:, None]) ** 2
+        alpha = score.softmax(dim=-1)  # (M, P)
+        coord = p.gather(2, a[:, None, None].expand(-1, p.shape[1], 1))[..., 0]  # (M, P)
+        n_bins = self.centres.shape[1]
+        lo, width = self.lo[a], self.width[a]
+        bins = ((coord - lo[:, None]) / width[:, None]).floor().long().clamp(0, n_bins - 1)
+        hist = torch.zeros(len(a), n_bins, device=alpha.device).scatter_add(1, bins, alpha)
+        copy = torch.empty_like(hist)
+        pad = self.kernels.shape[-1] // 2
+        for ax in range(3):
+            sel = a == ax
+            if bool(sel.any()):
+                copy[sel] = F.conv1d(hist[sel][:, None], self.kernels[ax], padding=pad)[:, 0]
+        copy = copy / copy.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+        lam = torch.sigmoid(self.gate(h)[:, 0] + self.gate_offset)  # (M,)
+        logp = F.log_softmax(logits[b_idx, t_idx].float(), dim=-1) + torch.log(lam)[:, None]
+        copied = torch.log(1 - lam)[:, None] + torch.log(copy.clamp_min(1e-30))
+        logp[:, self.pos_ids] = torch.logaddexp(logp[:, self.pos_ids], copied)
+        out = logits.clone()
+        out[b_idx, t_idx] = logp.to(out.dtype)
+        return out

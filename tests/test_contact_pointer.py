@@ -1,0 +1,184 @@
+"""The contact pointer: its state machine, its mixture, decoding with a cache, save/load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dexter_lm.modeling import DexterConfig, DexterForGraspGeneration
+from dexter_lm.modeling.contact_pointer import pointer_state
+
+VOCAB, PAD_ID, N_VIS = 64, 5, 6
+LINKS = list(range(20, 26))
+POS = list(range(30, 46))  # 16 bins over [-0.1, 0.1] per axis: 12.5 mm each
+LO, HI = [-0.1, -0.1, -0.1], [0.1, 0.1, 0.1]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def pointer_model(seed: int = 0, sigma: float = 0.005) -> DexterForGraspGeneration:
+    text = {
+        "model_type": "qwen2", "hidden_size": 32, "num_hidden_layers": 2,
+        "num_attention_heads": 2, "num_key_value_heads": 2, "intermediate_size": 64,
+        "vocab_size": VOCAB, "tie_word_embeddings": True, "max_position_embeddings": 128,
+    }  # fmt: skip
+    point = {"num_tokens": N_VIS, "hidden_size": 16, "group_size": 8, "pointnet_dims": [16]}
+    config = DexterConfig(
+        text_config=text, point_config=point, vision_pad_token_id=PAD_ID,
+        pointer_pos_bin_ids=POS, pointer_link_ids=LINKS, pointer_bin_lo=LO, pointer_bin_hi=HI,
+        pointer_sigma=sigma, pointer_dim=16,
+    )  # fmt: skip
+    torch.manual_seed(seed)
+    return DexterForGraspGeneration(config).eval()
+
+
+def sequence(tail: list[int]) -> torch.Tensor:
+    return torch.tensor([[1, 2] + [PAD_ID] * N_VIS + [3] + tail])
+
+
+def two_clusters(n: int = 100) -> torch.Tensor:
+    """Points at x = -0.05 (y = +0.06) and x = +0.05 (y = -0.06), z = 0, 1 mm of spread."""
+    g = torch.Generator().manual_seed(0)
+    a = torch.tensor([-0.05, 0.06, 0.0]) + 0.001 * torch.randn(n, 3, generator=g)
+    b = torch.tensor([0.05, -0.06, 0.0]) + 0.001 * torch.randn(n, 3, generator=g)
+    return torch.cat([a, b])[None]
+
+
+def test_pointer_state_follows_the_grammar():
+    lookup = torch.full((VOCAB,), -1, dtype=torch.long)
+    lookup[torch.tensor(POS)] = torch.arange(len(POS))
+    is_link = torch.zeros(VOCAB, dtype=torch.bool)
+    is_link[torch.tensor(LINKS)] = True
+    # text, link, x=3, y=4, z=5, link (no position), link, x=7, ... , a bin outside a contact
+    ids = torch.tensor([[7, 20, 33, 34, 35, 21, 22, 37, 38, 39, 36]])
+    st = pointer_state(ids, lookup, is_link)[0].tolist()
+    assert st == [
+        [-1, -1, -1],  # text: no position next
+        [0, -1, -1],  # after a link: x
+        [1, 3, -1],  # after x: y, with x's bin
+        [2, 3, 4],  # after y: z, with x's and y's bins
+        [-1, -1, -1],  # after z: no position
+        [0, -1, -1],
+        [0, -1, -1],
+        [1, 7, -1],
+        [2, 7, 8],
+        [-1, -1, -1],
+        [-1, -1, -1],  # a bin token without a link before it (action bins share nothing)
+    ]
+
+
+def test_mixture_is_a_distribution_at_position_rows_only():
+    model = pointer_model()
+    ids = sequence([20, 33, 34, 35, 50, 51])
+    with torch.no_grad():
+        logits = model(input_ids=ids, points=two_clusters()).logits[0]
+    lse = torch.logsumexp(logits.double(), dim=-1)
+    rows = [9, 10, 11]  # after the link, after x, after y
+    assert torch.allclose(lse[rows], torch.zeros(3, dtype=torch.float64), atol=1e-5)
+    others = [r for r in range(ids.shape[1]) if r not in rows]
+    assert (lse[others].abs() > 1e-3).all()  # raw logits there, not log-probabilities
+
+
+def test_copy_puts_mass_on_the_cloud_and_keeps_a_contact_on_one_point():
+    model = pointer_model()
+    model.pointer.gate_offset = -30.0  # the copy alone
+    pos = torch.tensor(POS)
+    centres = model.pointer.centres
+    with torch.no_grad():
+        x_row = model(input_ids=sequence([20]), points=two_clusters()).logits[0, -1]
+        px = x_row[pos].softmax(-1)
+        # bins 5 sigma or more from both clusters (quantised) (x in [-0.02, 0.02]) get nothing
+        far = (centres[0] > -0.02) & (centres[0] < 0.02)
+        assert float(px[far].sum()) < 1e-4
+        assert float(px.sum()) == pytest.approx(1.0, abs=1e-4)
+        # x written at the first cluster: y follows that cluster's points (+0.06), not the other's
+        bin_a = int((centres[0] - (-0.05)).abs().argmin())
+        y_row = model(input_ids=sequence([20, POS[bin_a]]), points=two_clusters()).logits[0, -1]
+        py = y_row[pos].softmax(-1)
+        assert float(py[centres[1] > 0].sum()) > 0.99
+
+
+def test_cached_decoding_matches_the_full_forward():
+    model = pointer_model(seed=1)
+    pts = two_clusters()
+    tail = [20, 33, 34, 35, 21, 40, 41, 42, 50]
+    full_ids = sequence(tail)
+    with torch.no_grad():
+        full = model(input_ids=full_ids, points=pts).logits[0]
+        n0 = full_ids.shape[1] - len(tail)
+        out = model(input_ids=full_ids[:, :n0], points=pts, use_cache=True)
+        cache, memory = out.cache, out.pointer_memory
+        assert torch.allclose(out.logits[0], full[:n0], atol=1e-5)
+        for t in range(n0, full_ids.shape[1]):
+            window = full_ids[:, max(0, t - 2) : t + 1]
+            step = model(
+                input_ids=full_ids[:, t : t + 1], cache=cache, use_cache=True,
+                pointer_memory=memory, pointer_state=model.pointer.state(window)[:, -1:],
+            ).logits[0, -1]  # fmt: skip
+            assert torch.allclose(step, full[t], atol=1e-4), t
+        with pytest.raises(ValueError, match="pointer_state"):
+            model(input_ids=full_ids[:, -1:], cache=cache, use_cache=True, pointer_memory=memory)
+
+
+def test_gradient_reaches_the_pointer():
+    model = pointer_model().train()
+    ids = sequence([20, 33, 34, 35])
+    logits = model(input_ids=ids, points=two_clusters()).logits
+    loss = torch.nn.functional.cross_entropy(logits[0, 8:11], ids[0, 9:12])
+    loss.backward()
+    for p in (
+        model.pointer.query.weight,
+        model.pointer.key_pos[0].weight,
+        model.pointer.gate.weight,
+    ):
+        assert p.grad is not None and float(p.grad.abs().sum()) > 0
+
+
+def test_save_load_gives_identical_logits(tmp_path):
+    model = pointer_model(seed=2)
+    ids = sequence([20, 33, 34, 35])
+    with torch.no_grad():
+        before = model(input_ids=ids, points=two_clusters()).logits
+    model.save_pretrained(tmp_path)
+    loaded = DexterForGraspGeneration.from_pretrained(tmp_path).eval()
+    with torch.no_grad():
+        after = loaded(input_ids=ids, points=two_clusters()).logits
+    assert torch.equal(before, after)
+
+
+def test_pointer_needs_points():
+    model = pointer_model()
+    with pytest.raises(ValueError, match="reads the points"):
+        model(input_ids=sequence([20]), visual_features=torch.zeros(1, N_VIS, 32))
+
+
+def test_trained_pointer_model_writes_contacts_on_the_cloud(tmp_path):
+    """Through training, saving and sampling: the bins' range is the processor's centred
+    frame, so the copied contacts land on the object's points (the gate starts on the copy)."""
+    from dexter_lm.generation.loading import load_model
+    from dexter_lm.generation.predict import predict_grasps
+    from dexter_lm.training.data import load_objects
+    from dexter_lm.training.synthetic import make_synthetic_dataset, tiny_run_config
+    from dexter_lm.training.trainer import train
+
+    data = make_synthetic_dataset(tmp_path / "data", 2, 6, 200, seed=4)
+    cfg = tiny_run_config(train__steps=4, train__save_every=4, model__contact_pointer=True)
+    train(cfg, data, tmp_path / "run", progress=False)
+    model, processor, _ = load_model(tmp_path / "run")
+    assert model.pointer is not None
+    objects = load_objects(data)
+    oid = sorted(objects.points)[0]
+    cloud = objects.points[oid]
+    pred = predict_grasps(model, processor, cloud, "grasp it", num_samples=6, seed=0)
+    assert pred.stats["parsed"] == 6
+    written = np.array([xyz for row in pred.contacts for _, xyz in row if xyz is not None])
+    assert len(written) > 0
+    gaps = np.linalg.norm(written[:, None] - cloud[None], axis=-1).min(axis=1)
+    assert float(np.median(gaps)) < 0.006  # 3.6 mm; without the pointer 12.7 mm
