@@ -25,6 +25,7 @@ DESIGN_KEYS = (
     ("model", "point_normals", False),
     ("model", "retrieval", False),
     ("model", "numeric_bins", False),
+    ("model", "contact_pointer", False),
 )
 
 

@@ -130,6 +130,8 @@ def _rate(values) -> float | None:
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
     # the model, the simulator and the dataset only once the arguments are checked
+    from tqdm.auto import tqdm
+
     from dexter_lm.cli.convert_cmd import dataset_table
     from dexter_lm.cli.experiments import ObjectCache
     from dexter_lm.cli.generate_cmd import trained_with_grasp_types
@@ -161,7 +163,9 @@ def run(args: argparse.Namespace) -> int:
     arms = ["unprompted", "gripper"] + (["typed"] if args.typed else [])
     qpos: dict[str, list] = {a: [] for a in arms}
     qpos["dataset"] = [np.asarray(r["grasp"], dtype=np.float64) for r in rows]
+    bar = tqdm(total=len(rows), desc="generate", unit="row")
     for k, (r, g, t) in enumerate(zip(rows, grippers, types)):
+        bar.set_postfix_str(t)
         obj = cache(r["object_id"])
         options = GenerationOptions(num_samples=1, refine=True, seed=args.seed + k)
         for arm in arms:
@@ -186,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
                     model, processor, obj, r["instruction"], None, options, refiner, grasp_type=t
                 )
             qpos[arm].append(res.grasps.grasps.qpos[0])
-        print(f"row {k + 1}/{len(rows)} {t}", flush=True)
+        bar.update(1)
+    bar.close()
 
     report: dict = {
         "data": str(args.data),
