@@ -23,7 +23,9 @@ def _one_thread():
     torch.set_num_threads(n)
 
 
-def pointer_model(seed: int = 0, sigma: float = 0.005) -> DexterForGraspGeneration:
+def pointer_model(
+    seed: int = 0, sigma: float = 0.005, relative: bool = False
+) -> DexterForGraspGeneration:
     text = {
         "model_type": "qwen2", "hidden_size": 32, "num_hidden_layers": 2,
         "num_attention_heads": 2, "num_key_value_heads": 2, "intermediate_size": 64,
@@ -33,7 +35,7 @@ def pointer_model(seed: int = 0, sigma: float = 0.005) -> DexterForGraspGenerati
     config = DexterConfig(
         text_config=text, point_config=point, vision_pad_token_id=PAD_ID,
         pointer_pos_bin_ids=POS, pointer_link_ids=LINKS, pointer_bin_lo=LO, pointer_bin_hi=HI,
-        pointer_sigma=sigma, pointer_dim=16,
+        pointer_sigma=sigma, pointer_dim=16, pointer_relative=relative,
     )  # fmt: skip
     torch.manual_seed(seed)
     return DexterForGraspGeneration(config).eval()
@@ -105,8 +107,11 @@ def test_copy_puts_mass_on_the_cloud_and_keeps_a_contact_on_one_point():
         assert float(py[centres[1] > 0].sum()) > 0.99
 
 
-def test_cached_decoding_matches_the_full_forward():
-    model = pointer_model(seed=1)
+@pytest.mark.parametrize("relative", [False, True])
+def test_cached_decoding_matches_the_full_forward(relative):
+    model = pointer_model(seed=1, relative=relative)
+    if relative:  # weights that make the distances to earlier contacts count
+        torch.nn.init.normal_(model.pointer.rel.weight, std=3.0)
     pts = two_clusters()
     tail = [20, 33, 34, 35, 21, 40, 41, 42, 50]
     full_ids = sequence(tail)
@@ -117,14 +122,35 @@ def test_cached_decoding_matches_the_full_forward():
         cache, memory = out.cache, out.pointer_memory
         assert torch.allclose(out.logits[0], full[:n0], atol=1e-5)
         for t in range(n0, full_ids.shape[1]):
-            window = full_ids[:, max(0, t - 2) : t + 1]
+            window = full_ids[:, : t + 1]
+            extra = {"pointer_contacts": model.pointer.contacts(window, 1)} if relative else {}
             step = model(
                 input_ids=full_ids[:, t : t + 1], cache=cache, use_cache=True,
-                pointer_memory=memory, pointer_state=model.pointer.state(window)[:, -1:],
+                pointer_memory=memory, pointer_state=model.pointer.state(window)[:, -1:], **extra,
             ).logits[0, -1]  # fmt: skip
             assert torch.allclose(step, full[t], atol=1e-4), t
         with pytest.raises(ValueError, match="pointer_state"):
             model(input_ids=full_ids[:, -1:], cache=cache, use_cache=True, pointer_memory=memory)
+
+
+def test_written_contacts_and_what_each_row_sees():
+    model = pointer_model(relative=True)
+    # text, (link, 3 bins), link alone, (link, 3 bins), text
+    ids = torch.tensor([[7, 20, 33, 34, 35, 21, 22, 37, 38, 39, 50]])
+    xyz, mask = model.pointer.contacts(ids, ids.shape[1])
+    c = model.pointer.centres
+    assert torch.allclose(xyz[0, 0], torch.stack([c[0, 3], c[1, 4], c[2, 5]]))
+    assert torch.allclose(xyz[0, 1], torch.stack([c[0, 7], c[1, 8], c[2, 9]]))
+    # a contact counts from the row of its last bin on
+    assert mask[0, :, 0].tolist() == [False] * 4 + [True] * 7
+    assert mask[0, :, 1].tolist() == [False] * 9 + [True] * 2
+    # the relative score moves the copy: two different earlier contacts, two distributions
+    torch.nn.init.normal_(model.pointer.rel.weight, std=3.0)
+    pts = two_clusters()
+    with torch.no_grad():
+        near_a = model(input_ids=sequence([20, 32, 36, 38, 21]), points=pts).logits[0, -1]
+        near_b = model(input_ids=sequence([20, 40, 30, 38, 21]), points=pts).logits[0, -1]
+    assert not torch.allclose(near_a, near_b, atol=1e-3)
 
 
 def test_gradient_reaches_the_pointer():

@@ -26,6 +26,7 @@ DESIGN_KEYS = (
     ("model", "retrieval", False),
     ("model", "numeric_bins", False),
     ("model", "contact_pointer", False),
+    ("model", "pointer_relative", False),
 )
 
 

@@ -259,8 +259,8 @@ def _sample(
         grammar.force(head)
         tracker = BinSlotTracker(processor, b, prompt + head) if processor.bin_features else None
         pointer_kw = {}
-        if pointer is not None:  # the pointer reads the last three tokens; its memory per row
-            window = torch.tensor([(prompt + head)[-3:]] * b, dtype=torch.long, device=device)
+        if pointer is not None:  # the pointer reads the tokens so far; its memory per row
+            window = torch.tensor([prompt + head] * b, dtype=torch.long, device=device)
             memory = tuple(m.repeat_interleave(b, dim=0) for m in prompt_memory)
         steps: list[torch.Tensor] = []  # (b,) sampled ids per step
         ended = torch.zeros(b, dtype=torch.bool)
@@ -303,9 +303,11 @@ def _sample(
                     "bin_values": va[:, None].to(device),
                 }
             if pointer is not None:
-                window = torch.cat([window[:, 1:], tok[:, None].to(device)], dim=1)
+                window = torch.cat([window, tok[:, None].to(device)], dim=1)
                 pointer_kw = {"pointer_memory": memory,
-                              "pointer_state": pointer.state(window)[:, -1:]}  # fmt: skip
+                              "pointer_state": pointer.state(window[:, -3:])[:, -1:]}  # fmt: skip
+                if pointer.relative:
+                    pointer_kw["pointer_contacts"] = pointer.contacts(window, 1)
             logits = model(input_ids=tok[:, None].to(device), cache=cache, use_cache=True,
                            **numeric, **pointer_kw).logits  # fmt: skip
             logits = logits[:, -1]

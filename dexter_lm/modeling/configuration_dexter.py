@@ -101,6 +101,7 @@ class DexterConfig(PreTrainedConfig):
     pointer_link_ids: list | None = None
     pointer_bin_lo: list | None = None
     pointer_bin_hi: list | None = None
+    pointer_relative: bool = False  # also score points by their distances to earlier contacts
 
     def __post_init__(self, **kwargs):
         super().__post_init__(**kwargs)

@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 NO_AXIS = -1
+RBF_COUNT, RBF_SPAN = 16, 0.24  # metres: the distance features of the relative pointer
 
 
 def pointer_state(
@@ -64,6 +65,33 @@ def pointer_state(
     return torch.stack([axis, bx, by], dim=-1)
 
 
+def written_contacts(
+    ids: torch.Tensor, pos_lookup: torch.Tensor, is_link: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The contacts an answer has written so far: (B, K, 3) bins of each complete contact
+    (a link and three position bins) and (B, K) the index of its last bin (-1: padding)."""
+    rows = []
+    for seq in ids.tolist():
+        found, k = [], 0
+        while k < len(seq) - 3:
+            if bool(is_link[seq[k]]):
+                b = [int(pos_lookup[seq[k + j]]) for j in (1, 2, 3)]
+                if min(b) >= 0:
+                    found.append((b, k + 3))
+                    k += 4
+                    continue
+            k += 1
+        rows.append(found)
+    n = max(1, max(len(r) for r in rows))
+    bins = torch.zeros((len(rows), n, 3), dtype=torch.long, device=ids.device)
+    end = torch.full((len(rows), n), -1, dtype=torch.long, device=ids.device)
+    for i, found in enumerate(rows):
+        for j, (b, e) in enumerate(found):
+            bins[i, j] = torch.tensor(b)
+            end[i, j] = e
+    return bins, end
+
+
 class ContactPointer(nn.Module):
     """Mixes the LM's position-bin distribution with one copied from the input points."""
 
@@ -78,6 +106,7 @@ class ContactPointer(nn.Module):
         link_ids: list[int],
         vocab_size: int,
         coord_scale: float,
+        relative: bool = False,
     ) -> None:
         super().__init__()
         self.dim = int(dim)
@@ -114,9 +143,27 @@ class ContactPointer(nn.Module):
         self.register_buffer("kernels", kernels_t)  # (3, 1, 1, 2 half + 1)
         # the gate starts mostly on the copy: the LM's own bins are the fallback
         self.gate_offset = -2.0
+        # relative: the score of a point also reads its distances to the contacts written
+        # before (radial basis features up to a hand's span), weighed by the current state
+        self.relative = bool(relative)
+        if self.relative:
+            self.rel = nn.Linear(hidden, RBF_COUNT)
+            step = RBF_SPAN / (RBF_COUNT - 1)
+            self.register_buffer("rbf_mu", torch.tensor([k * step for k in range(RBF_COUNT)]))
+            self.rbf_width = step
 
     def state(self, ids: torch.Tensor) -> torch.Tensor:
         return pointer_state(ids, self.pos_lookup, self.is_link)
+
+    def contacts(self, ids: torch.Tensor, rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the last ``rows`` positions of ``ids`` (B, N, the whole sequence so far) see of
+        the contacts written before them: (B, K, 3) points (bin centres, metres) and a
+        (B, rows, K) mask, true where the contact's last bin is at or before the position."""
+        bins, end = written_contacts(ids, self.pos_lookup, self.is_link)
+        xyz = torch.stack([self.centres[a][bins[..., a]] for a in range(3)], dim=-1)
+        t = torch.arange(ids.shape[1] - rows, ids.shape[1], device=ids.device)
+        mask = (end[:, None, :] >= 0) & (end[:, None, :] <= t[None, :, None])
+        return xyz, mask
 
     def memory(
         self, points: torch.Tensor, centres: torch.Tensor, visual_hidden: torch.Tensor
@@ -135,6 +182,7 @@ class ContactPointer(nn.Module):
         logits: torch.Tensor,
         state: torch.Tensor,
         memory: tuple[torch.Tensor, torch.Tensor],
+        contacts: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """``logits`` (B, L, V) with the rows where a position bin may come next replaced by
         the log-probabilities of the mixture (a softmax of them is the mixture itself)."""
@@ -152,6 +200,11 @@ class ContactPointer(nn.Module):
         k = keys[b_idx].float()  # (M, P, d)
         p = xyz[b_idx]  # (M, P, 3)
         score = torch.einsum("md,mpd->mp", q, k) / math.sqrt(self.dim)
+        if self.relative:
+            if contacts is None:
+                raise ValueError("contact pointer: the relative pointer needs the contacts "
+                                 "written so far")  # fmt: skip
+            score = score + self._relative_score(h, p, contacts, b_idx, t_idx)
         # agreement with the coordinates this contact already has
         inv = 0.5 / self.sigma**2
         has_x = bx >= 0
@@ -182,3 +235,18 @@ class ContactPointer(nn.Module):
         out = logits.clone()
         out[b_idx, t_idx] = logp.to(out.dtype)
         return out
+
+    def _relative_score(self, h, p, contacts, b_idx, t_idx) -> torch.Tensor:
+        """(M, P): each point's distances to the contacts each row has seen, as radial basis
+        features summed over those contacts, dotted with weights read off the row's state."""
+        xyz, mask = contacts
+        c = xyz[b_idx].float()  # (M, K, 3)
+        seen = mask[b_idx, t_idx].float()  # (M, K)
+        feats = torch.zeros(*p.shape[:2], len(self.rbf_mu), device=p.device)
+        for j in range(c.shape[1]):
+            if not bool(seen[:, j].any()):
+                continue
+            d = (p - c[:, j, None]).norm(dim=-1)  # (M, P)
+            rbf = torch.exp(-0.5 * ((d[..., None] - self.rbf_mu) / self.rbf_width) ** 2)
+            feats = feats + seen[:, j, None, None] * rbf
+        return torch.einsum("mpr,mr->mp", feats, self.rel(h))

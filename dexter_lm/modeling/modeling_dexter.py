@@ -135,6 +135,7 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
                 list(config.pointer_link_ids),
                 config.text_config.vocab_size,
                 float(config.point_config.coord_scale),
+                relative=bool(config.pointer_relative),
             )
             if config.contact_pointer
             else None
@@ -196,6 +197,7 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
         bin_values: torch.Tensor | None = None,
         pointer_memory: tuple[torch.Tensor, torch.Tensor] | None = None,
         pointer_state: torch.LongTensor | None = None,
+        pointer_contacts: tuple[torch.Tensor, torch.Tensor] | None = None,
         **kwargs,
     ) -> DexterOutput:
         """``points`` (B, P, 3) in the processor's centred frame, or ``visual_features``
@@ -206,7 +208,9 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
         With the contact pointer, the chunk that reads ``points`` returns ``pointer_memory``;
         later chunks (decoding with a cache) pass it back with ``pointer_state`` (B, L, 3), the
         :func:`~dexter_lm.modeling.contact_pointer.pointer_state` of their tokens, which needs
-        the tokens before the chunk (a chunk that starts the sequence computes its own).
+        the tokens before the chunk (a chunk that starts the sequence computes its own), and,
+        for the relative pointer, ``pointer_contacts``, its ``contacts(ids, L)`` of the whole
+        sequence so far.
         """
         if input_ids is None and inputs_embeds is None:
             raise ValueError("forward: pass input_ids or inputs_embeds")
@@ -263,13 +267,20 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
                                          input_ids.shape[1]):  # fmt: skip
                     raise ValueError("forward: a later decoding chunk needs its pointer_state")
                 pointer_state = self.pointer.state(input_ids)
+            if self.pointer.relative and pointer_contacts is None:
+                if input_ids is None or (cache is not None and cache.get_seq_length() >
+                                         input_ids.shape[1]):  # fmt: skip
+                    raise ValueError("forward: a later decoding chunk needs its pointer_contacts")
+                pointer_contacts = self.pointer.contacts(input_ids, input_ids.shape[1])
         if labels is None and logits_to_keep:
             hidden = hidden[:, -logits_to_keep:]
             if pointer_state is not None:
                 pointer_state = pointer_state[:, -logits_to_keep:]
+            if pointer_contacts is not None:
+                pointer_contacts = (pointer_contacts[0], pointer_contacts[1][:, -logits_to_keep:])
         logits = self.get_output_embeddings()(hidden)  # (B, L, V)
         if self.pointer is not None:
-            logits = self.pointer(hidden, logits, pointer_state, pointer_memory)
+            logits = self.pointer(hidden, logits, pointer_state, pointer_memory, pointer_contacts)
         loss = None
         if labels is not None:
             loss = F.cross_entropy(

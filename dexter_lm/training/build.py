@@ -128,6 +128,7 @@ def pointer_fields(model_cfg: ModelConfig, processor: DexterProcessor) -> dict:
     stats = processor.grasp_tokenizer.stats
     return {
         "pointer_sigma": float(model_cfg.pointer_sigma),
+        "pointer_relative": bool(model_cfg.pointer_relative),
         "pointer_pos_bin_ids": [int(i) for i in processor.ids.pos_bins],
         "pointer_link_ids": [int(i) for i in processor.ids.links],
         "pointer_bin_lo": [float(v) for v in stats.contact_min],

@@ -64,6 +64,8 @@ class ModelConfig:
     # over the cloud), so a written contact lies on the surface the model read
     contact_pointer: bool = False
     pointer_sigma: float = 0.003  # metres: the copy's spread around a point
+    # the pointer also scores each point by its distances to the contacts written before it
+    pointer_relative: bool = False
 
     def __post_init__(self) -> None:
         for name in (
