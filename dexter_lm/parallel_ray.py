@@ -68,6 +68,12 @@ class _Worker:
 
 _Actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_Worker)
 
+# how long the driver waits for a worker to start while no task is running: past it, a run
+# that cannot get a worker (no free CPU on the cluster, a node that never comes) is an error
+# with the cluster's resources in it, never a silent wait; an autoscaling cluster adding nodes
+# starts within it
+START_TIMEOUT_S = 600.0
+
 
 def connect(address: str | None, workers: int) -> None:
     """Join the cluster at ``address``, or start a Ray instance here; nothing if this process
@@ -171,6 +177,7 @@ def run_tasks_ray(
         logger.warning("warning: %s again; giving up on it", message)
         return index, TaskFailed(reason, message, attempts + 1)
 
+    idle_since: float | None = None  # since when no task has run while workers start
     try:
         for _ in range(min(workers, len(queue))):
             start()
@@ -205,6 +212,20 @@ def run_tasks_ray(
                 timeout = max(0.0, min(s.started + task_timeout - now for s in busy))
             refs = [s.ref for s in busy]
             waiting = [s.pid_ref for s in slots if s.process is None]
+            if not busy and waiting:  # nothing runs: only a worker's start can end the wait
+                if idle_since is None:
+                    idle_since = time.monotonic()
+                left = idle_since + START_TIMEOUT_S - time.monotonic()
+                if left <= 0:
+                    raise BackendError(
+                        f"--backend ray: no Ray worker started within {START_TIMEOUT_S:g} s "
+                        f"(the cluster has {ray.cluster_resources().get('CPU', 0):g} CPUs, "
+                        f"{ray.available_resources().get('CPU', 0):g} free); is another job "
+                        "holding them?"
+                    )
+                timeout = left
+            else:
+                idle_since = None
             ray.wait(refs + waiting, num_returns=1, timeout=timeout)
             ready, _ = ray.wait(refs, num_returns=len(refs), timeout=0) if refs else ([], [])
             done = set(ready)

@@ -242,3 +242,22 @@ def test_ray_worker_that_cannot_start_is_an_error_not_a_retry(ray_instance):
             run_tasks(task, [("ok", "a")], workers=1, initializer=broken_init,
                       backend=Backend("ray"))
         )  # fmt: skip
+
+
+def test_ray_without_a_free_cpu_is_an_error_not_a_wait(ray_instance, monkeypatch):
+    import dexter_lm.parallel_ray as pr
+
+    monkeypatch.setattr(pr, "START_TIMEOUT_S", 3.0)
+    holders = [ray_instance.remote(num_cpus=1)(_Holder).remote() for _ in range(2)]
+    ray_instance.get([h.ready.remote() for h in holders])  # both CPUs held
+    try:
+        with pytest.raises(BackendError, match="no Ray worker started within 3 s"):
+            list(run_tasks(task, [("ok", "a")], workers=1, backend=Backend("ray")))
+    finally:
+        for h in holders:
+            ray_instance.kill(h)
+
+
+class _Holder:
+    def ready(self) -> bool:
+        return True
