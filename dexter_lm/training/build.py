@@ -121,10 +121,10 @@ def model_config(model_cfg: ModelConfig, processor: DexterProcessor) -> DexterCo
 
 def pointer_fields(model_cfg: ModelConfig, processor: DexterProcessor) -> dict:
     """The contact pointer's part of the model config: the position bins' range (the
-    processor's centred frame) and the token ids it reads and writes."""
+    processor's centred frame) and the token ids it reads and writes. None without contacts
+    in the answer (the w/o-ER ablation of a pointer config has nothing to point at)."""
     if not processor.with_contacts:
-        raise ValueError("model.contact_pointer: needs contacts in the answer "
-                         "(data.with_contacts=true)")  # fmt: skip
+        return {}
     stats = processor.grasp_tokenizer.stats
     return {
         "pointer_sigma": float(model_cfg.pointer_sigma),
