@@ -3,8 +3,10 @@
 # linear warm-up, clip 1.0) with a CPU-sized model, a higher learning rate for the short run,
 # fp32 (bf16 autocast is slower than fp32 on most CPUs) and no gradient checkpointing.
 # What the model is asked to learn (docs/model.md): the solved layout (joints, then corrections
-# to the palm pose its contacts and joints solve to), ordinal HL-Gauss targets, and every
-# contact position kept (the solves need the points).
+# to the palm pose its contacts and joints solve to), ordinal HL-Gauss targets, every contact
+# position kept (the solves need the points), and the relative contact pointer (contact
+# positions copied from the cloud's points, scored by their distances to the contacts written
+# before).
 model:
   hidden_size: 256
   num_layers: 4
@@ -14,6 +16,8 @@ model:
   num_points: 1024
   num_visual_tokens: 64
   action_layout: solved29
+  contact_pointer: true
+  pointer_relative: true
 data:
   position_dropout: 0.0
 optim:

@@ -20,6 +20,9 @@ model:
   point_normals: false
   retrieval: false
   numeric_bins: false
+  contact_pointer: true
+  pointer_sigma: 0.003
+  pointer_relative: true
 data:
   split: train
   with_contacts: true
@@ -45,7 +48,7 @@ train:
   gradient_checkpointing: false
   seed: 0
   log_every: 10
-  save_every: 150
+  save_every: 250
   keep_checkpoints: 2
   num_threads: 1
   bin_label_sigma: 1.0
