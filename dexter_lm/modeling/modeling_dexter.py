@@ -6,6 +6,8 @@ Forward pass (nanoGPT style, shapes in comments):
     input_ids (B, L) with N × <|vision_pad|> per row ──► embeddings (B, L, H)
     visual tokens scattered into the <|vision_pad|> rows; prefix mask (B, 1, L, L)
     ──► LM body ──► lm_head ──► logits (B, L, V), loss on labels != -100
+    with the contact pointer (optional): the rows where a position bin comes next get the
+    log-probabilities of the LM's bins mixed with a copy from the points (contact_pointer.py)
 
 Only a chunk that contains the visual tokens needs the prefix mask; later decoding steps are
 plain causal (each new token sees all earlier ones anyway), so the LM's own 2-D mask is used.
