@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_model import N_VIS, PAD_ID, VOCAB, tiny_config
 
-from dexter_lm.modeling import DexterConfig, DexterForGraspGeneration
+from dexter_lm.modeling import DexterForGraspGeneration
 from dexter_lm.modeling.contact_pointer import pointer_state
 
-VOCAB, PAD_ID, N_VIS = 64, 5, 6
 LINKS = list(range(20, 26))
 POS = list(range(30, 46))  # 16 bins over [-0.1, 0.1] per axis: 12.5 mm each
 LO, HI = [-0.1, -0.1, -0.1], [0.1, 0.1, 0.1]
@@ -26,14 +26,7 @@ def _one_thread():
 def pointer_model(
     seed: int = 0, sigma: float = 0.005, relative: bool = False
 ) -> DexterForGraspGeneration:
-    text = {
-        "model_type": "qwen2", "hidden_size": 32, "num_hidden_layers": 2,
-        "num_attention_heads": 2, "num_key_value_heads": 2, "intermediate_size": 64,
-        "vocab_size": VOCAB, "tie_word_embeddings": True, "max_position_embeddings": 128,
-    }  # fmt: skip
-    point = {"num_tokens": N_VIS, "hidden_size": 16, "group_size": 8, "pointnet_dims": [16]}
-    config = DexterConfig(
-        text_config=text, point_config=point, vision_pad_token_id=PAD_ID,
+    config = tiny_config(
         pointer_pos_bin_ids=POS, pointer_link_ids=LINKS, pointer_bin_lo=LO, pointer_bin_hi=HI,
         pointer_sigma=sigma, pointer_dim=16, pointer_relative=relative,
     )  # fmt: skip

@@ -264,14 +264,17 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
             if pointer_memory is None:
                 raise ValueError("forward: a later decoding chunk needs the pointer_memory the "
                                  "first chunk returned")  # fmt: skip
+            # what the pointer reads off the tokens needs the whole sequence: a chunk that
+            # continues a cached one must bring it
+            whole = input_ids is not None and (
+                cache is None or cache.get_seq_length() <= input_ids.shape[1]
+            )
             if pointer_state is None:
-                if input_ids is None or (cache is not None and cache.get_seq_length() >
-                                         input_ids.shape[1]):  # fmt: skip
+                if not whole:
                     raise ValueError("forward: a later decoding chunk needs its pointer_state")
                 pointer_state = self.pointer.state(input_ids)
             if self.pointer.relative and pointer_contacts is None:
-                if input_ids is None or (cache is not None and cache.get_seq_length() >
-                                         input_ids.shape[1]):  # fmt: skip
+                if not whole:
                     raise ValueError("forward: a later decoding chunk needs its pointer_contacts")
                 pointer_contacts = self.pointer.contacts(input_ids, input_ids.shape[1])
         if labels is None and logits_to_keep:
