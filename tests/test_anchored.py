@@ -188,3 +188,33 @@ def test_solved_layout_writes_joints_then_a_small_turn_and_decodes_exactly(solve
     np.testing.assert_array_equal(back[:, 7:], q[:, 7:])
     with pytest.raises(ValueError, match="not an anchored layout"):
         AnchoredEncoding(solver, layout="dexter29")
+
+
+def test_without_correction_is_the_solve_alone(solver, hand):
+    """The uncorrected vector keeps the joints, drops the residual (and, solved, the turn), and
+    decodes to the pose the solve gives: the palm on the points without the residual."""
+    q = _poses(6, 21, hand)
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    contacts = _surface_contacts(q, solver, LINKS, 22)
+    shift = np.random.default_rng(23).normal(scale=0.01, size=(6, 3))
+    q[:, :3] += shift  # the residual the model would write: 1 cm off the solve
+    for layout in ("anchored29", "solved29"):
+        enc = AnchoredEncoding(solver, layout=layout)
+        v = enc.encode(q, contacts)
+        bare = enc.without_correction(v)
+        np.testing.assert_array_equal(bare[:, 26:29], 0.0)
+        assert not np.array_equal(v[:, 26:29], bare[:, 26:29])
+        joints = slice(0, 22) if layout == "solved29" else slice(4, 26)
+        np.testing.assert_array_equal(bare[:, joints], v[:, joints])
+        if layout == "solved29":
+            np.testing.assert_array_equal(bare[:, 22:26], np.tile([1.0, 0.0, 0.0, 0.0], (6, 1)))
+        back = enc.decode(bare, contacts)
+        off = np.linalg.norm(back[:, :3] - q[:, :3], axis=1)
+        if layout == "anchored29":  # the rotation is written, so only the residual is lost
+            # (up to a point sliding over its link, which the solve cannot tell apart)
+            gap = np.abs(off - np.linalg.norm(shift, axis=1))
+            assert np.median(gap) < 1e-4 and gap.max() < 5e-3, gap
+        d = [link_point_distance(back[i : i + 1], link, p[None], hand=hand)[0]
+             for i, row in enumerate(contacts) for link, p in row]  # fmt: skip
+        assert np.median(d) < 1e-3, (layout, np.median(d))

@@ -203,6 +203,10 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     sampled = probe["splits"][split]["sampled"]
     assert tf["n"] == 2 and sampled["n"] == 1 and sampled["parse_rate"] == 1.0
     assert np.isfinite(tf["palm_translation_mm_median"]) and sampled["success_raw"] in (0.0, 1.0)
+    # the solve alone, from the reference contacts and joints: a floor near the teacher-forced
+    # error of any model of this layout
+    assert 0.0 <= tf["palm_translation_mm_uncorrected_median"] < 1e3
+    assert 0.0 <= tf["palm_rotation_deg_uncorrected_median"] <= 180.0
     doc = tmp_path / "model.md"
     from dexter_lm.cli.probe_table import TABLE_BEGIN, TABLE_END
 
@@ -214,6 +218,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
     assert "| solved29, bin label sigma 1, position dropout 0 | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
+    assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
     # bad input: no markers, no such probe
     (tmp_path / "plain.md").write_text("# no markers\n")
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs",

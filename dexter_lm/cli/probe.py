@@ -8,7 +8,12 @@ Per split (default seen_val and unseen_obj):
   action tokens (for an anchored or solved model, the palm pose is solved from those contacts
   and the predicted tokens exactly as at generation), so the errors say how well the model
   writes a grasp given the contacts: palm translation (mm), palm rotation (deg), joints (mean
-  |Δ|, rad), and the contact positions it writes after the reference link tokens (mm);
+  |Δ|, rad), and the contact positions it writes after the reference link tokens (mm).
+  For an anchored or solved model it also gives the **uncorrected solve**: the palm pose
+  decoded from the reference contacts and the reference joints with the correction the model
+  writes set to none (no rotation correction, no position residual). That is the floor the
+  solve alone reaches; a model whose teacher-forced errors sit at it has not learned the
+  correction;
 - **sampled** (``rows`` rows, one sample each at temperature 1, the row's instruction): the
   error of the sampled grasp to the nearest reference grasp of the same object, and the raw
   force-protocol success of that one sample (no refinement), optionally also refined.
@@ -54,6 +59,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
     pos_index = torch.tensor(list(processor.ids.pos_bins))
     act_index = torch.tensor(list(processor.ids.action_bins))
     t_err, r_err, j_err, c_err = [], [], [], []
+    floor_t, floor_r = [], []
     rng = np.random.default_rng(0)
     for start in range(0, len(rows), batch):
         chunk = rows[start : start + batch]
@@ -104,6 +110,16 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
                 tb = np.array([lookup[t] for t in pos_true]).reshape(-1, 3)
                 pb = np.array([lookup[t] for t in pos_pred]).reshape(-1, 3)
                 c_err += list(np.linalg.norm((tb - pb) * width, axis=1))
+        if processor.anchored is not None:
+            t_f, r_f = uncorrected_errors(processor, chunk, objects)
+            floor_t += t_f
+            floor_r += r_f
+    floor = {}
+    if floor_t:
+        floor = {
+            "palm_translation_mm_uncorrected_median": 1e3 * float(np.median(floor_t)),
+            "palm_rotation_deg_uncorrected_median": float(np.median(floor_r)),
+        }
     return {
         "n": len(rows),
         "palm_translation_mm_median": 1e3 * float(np.median(t_err)),
@@ -111,7 +127,28 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
         "palm_rotation_deg_median": float(np.median(r_err)),
         "joints_rad_mean": float(np.mean(j_err)),
         "contact_position_mm_median": 1e3 * float(np.median(c_err)) if c_err else None,
+        **floor,
     }
+
+
+def uncorrected_errors(processor, rows, objects) -> tuple[list[float], list[float]]:
+    """Palm translation (m) and rotation (deg) errors of the anchored solve alone: each row's
+    reference contacts (none for a model without contacts, whose answers carry none) and
+    joints, the written correction set to none."""
+    enc = processor.anchored
+    actions, contacts = [], []
+    for r in rows:
+        centre = objects[r["object_id"]].points.astype(np.float64).mean(0)
+        a = np.asarray(r["grasp"], np.float64).copy()
+        a[:3] -= centre
+        actions.append(a)
+        own = _contacts(r) if processor.with_contacts else []
+        contacts.append([(link, p - centre) for link, p in own])
+    actions = np.asarray(actions)
+    solved = enc.decode(enc.without_correction(enc.encode(actions, contacts)), contacts)
+    t = list(np.linalg.norm(solved[:, :3] - actions[:, :3], axis=1))
+    r = list(np.degrees(rotation_angle_between(solved[:, 3:7], actions[:, 3:7])))
+    return [float(x) for x in t], [float(x) for x in r]
 
 
 def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, float]:

@@ -81,12 +81,19 @@ def _mm(v) -> str:
     return "–" if v is None else f"{v:.1f}"
 
 
+def _floor(tf: dict) -> str:
+    """The uncorrected solve's palm errors (anchored layouts; probes before it: –)."""
+    t = tf.get("palm_translation_mm_uncorrected_median")
+    r = tf.get("palm_rotation_deg_uncorrected_median")
+    return "–" if t is None or r is None else f"{t:.1f} / {r:.1f}"
+
+
 def ablation_table(paths: list[Path]) -> str:
     """Markdown: one row per probe and split."""
     lines = [
         "| probe | design | steps | split | TF palm mm | TF rot deg | TF joints rad | "
-        "TF contact mm | nearest mm | nearest deg | raw success |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "TF contact mm | solve alone mm / deg | nearest mm | nearest deg | raw success |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for path in paths:
         data = _load(path)
@@ -99,7 +106,7 @@ def ablation_table(paths: list[Path]) -> str:
                 f"| {Path(path).parent.name} | {what} | {steps or '?'} | {split} "
                 f"| {_mm(tf['palm_translation_mm_median'])} "
                 f"| {tf['palm_rotation_deg_median']:.1f} | {tf['joints_rad_mean']:.3f} "
-                f"| {_mm(tf.get('contact_position_mm_median'))} "
+                f"| {_mm(tf.get('contact_position_mm_median'))} | {_floor(tf)} "
                 f"| {_mm(sm.get('nearest_translation_mm_median'))} "
                 f"| {_mm(sm.get('nearest_rotation_deg_median'))} | {raw} |"
             )

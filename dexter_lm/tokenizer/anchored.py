@@ -129,6 +129,16 @@ class AnchoredEncoding:
             return np.concatenate([a[:, 7:], turn, residual], axis=1)
         return np.concatenate([quat, a[:, 7:], residual], axis=1)
 
+    def without_correction(self, anchored: np.ndarray) -> np.ndarray:
+        """(N, 29) anchored vectors with what the model writes beyond the solve set to none:
+        no position residual and, in the solved layout, no rotation correction (decoded, it is
+        the pose the solve alone gives for the contacts and joints)."""
+        v = np.atleast_2d(np.asarray(anchored, np.float64)).copy()
+        v[:, 26:29] = 0.0
+        if self.solves_rotation:
+            v[:, 22:26] = [1.0, 0.0, 0.0, 0.0]
+        return v
+
     def decode(self, anchored: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
         """(N, 29) anchored29 vectors and the contacts written with them → (N, 29) dexter29."""
         v = np.atleast_2d(np.asarray(anchored, np.float64))
