@@ -27,6 +27,7 @@ DESIGN_KEYS = (
     ("model", "numeric_bins", False),
     ("model", "contact_pointer", False),
     ("model", "pointer_relative", False),
+    ("data", "grasp_type_prompt", 0.0),
 )
 
 
