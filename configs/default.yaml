@@ -4,10 +4,9 @@
 # fp32 (bf16 autocast is slower than fp32 on most CPUs) and no gradient checkpointing.
 # What the model is asked to learn (docs/model.md): the solved layout (joints, then corrections
 # to the palm pose its contacts and joints solve to), ordinal HL-Gauss targets, every contact
-# position kept (the solves need the points), the relative contact pointer (contact
+# position kept (the solves need the points), and the relative contact pointer (contact
 # positions copied from the cloud's points, scored by their distances to the contacts written
-# before), and a grasp-type sentence in some of the prompts, so a user may ask for a type and
-# prompts without one keep working.
+# before).
 model:
   hidden_size: 256
   num_layers: 4
@@ -21,13 +20,12 @@ model:
   pointer_relative: true
 data:
   position_dropout: 0.0
-  grasp_type_prompt: 0.3
 optim:
   lr: 1.0e-3
   warmup_steps: 100
   scheduler: cosine
 train:
-  steps: 1500
+  steps: 900
   bin_label_sigma: 1.0
   batch_size: 16
   mixed_precision: "no"

@@ -29,7 +29,7 @@ data:
   shuffle_contacts: true
   position_dropout: 0.0
   rotation_augment: none
-  grasp_type_prompt: 0.3
+  grasp_type_prompt: 0.0
 optim:
   lr: 0.001
   betas:
@@ -41,7 +41,7 @@ optim:
   scheduler: cosine
   grad_clip: 1.0
 train:
-  steps: 1500
+  steps: 900
   batch_size: 16
   grad_accum: 1
   mixed_precision: 'no'
