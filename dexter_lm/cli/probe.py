@@ -111,7 +111,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
                 pb = np.array([lookup[t] for t in pos_pred]).reshape(-1, 3)
                 c_err += list(np.linalg.norm((tb - pb) * width, axis=1))
         if processor.anchored is not None:
-            t_f, r_f = uncorrected_errors(processor, chunk, objects)
+            t_f, r_f = uncorrected_errors(processor, chunk, [ex["centre"] for ex in examples])
             floor_t += t_f
             floor_r += r_f
     floor = {}
@@ -131,23 +131,21 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
     }
 
 
-def uncorrected_errors(processor, rows, objects) -> tuple[list[float], list[float]]:
+def uncorrected_errors(processor, rows, centres) -> tuple[list[float], list[float]]:
     """Palm translation (m) and rotation (deg) errors of the anchored solve alone: each row's
     reference contacts (none for a model without contacts, whose answers carry none) and
-    joints, the written correction set to none."""
+    joints, in the frame centred on ``centres`` (the examples' own), the written correction set
+    to none."""
     enc = processor.anchored
-    actions, contacts = [], []
-    for r in rows:
-        centre = objects[r["object_id"]].points.astype(np.float64).mean(0)
-        a = np.asarray(r["grasp"], np.float64).copy()
-        a[:3] -= centre
-        actions.append(a)
-        own = _contacts(r) if processor.with_contacts else []
-        contacts.append([(link, p - centre) for link, p in own])
-    actions = np.asarray(actions)
+    actions = np.asarray([r["grasp"] for r in rows], np.float64)
+    actions[:, :3] -= np.asarray(centres)
+    contacts = [
+        [(link, p - c) for link, p in (_contacts(r) if processor.with_contacts else [])]
+        for r, c in zip(rows, centres)
+    ]
     solved = enc.decode(enc.without_correction(enc.encode(actions, contacts)), contacts)
-    t = list(np.linalg.norm(solved[:, :3] - actions[:, :3], axis=1))
-    r = list(np.degrees(rotation_angle_between(solved[:, 3:7], actions[:, 3:7])))
+    t = np.linalg.norm(solved[:, :3] - actions[:, :3], axis=1)
+    r = np.degrees(rotation_angle_between(solved[:, 3:7], actions[:, 3:7]))
     return [float(x) for x in t], [float(x) for x in r]
 
 

@@ -43,6 +43,10 @@ from dexter_lm.hand.names import CONTACT_LINKS
 ANCHORED_LAYOUT = "anchored29"
 SOLVED_LAYOUT = "solved29"
 Contacts = Sequence[tuple[str, "np.ndarray | None"]]
+# where the model's own correction sits in an anchored vector: the position residual (both
+# layouts) and the rotation correction (solved29)
+RESIDUAL = slice(26, 29)
+TURN = slice(22, 26)
 
 
 def _anchors(contacts: Contacts) -> list[tuple[int, np.ndarray]]:
@@ -134,9 +138,9 @@ class AnchoredEncoding:
         no position residual and, in the solved layout, no rotation correction (decoded, it is
         the pose the solve alone gives for the contacts and joints)."""
         v = np.atleast_2d(np.asarray(anchored, np.float64)).copy()
-        v[:, 26:29] = 0.0
+        v[:, RESIDUAL] = 0.0
         if self.solves_rotation:
-            v[:, 22:26] = [1.0, 0.0, 0.0, 0.0]
+            v[:, TURN] = [1.0, 0.0, 0.0, 0.0]
         return v
 
     def decode(self, anchored: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
@@ -145,7 +149,7 @@ class AnchoredEncoding:
         if v.shape[1] != POSE_DIM:
             raise ValueError(f"anchored actions: expected shape (N, {POSE_DIM}), got {v.shape}")
         if self.solves_rotation:
-            joints, quat = v[:, :22], v[:, 22:26].copy()
+            joints, quat = v[:, :22], v[:, TURN].copy()
         else:
             quat, joints = v[:, :4].copy(), v[:, 4:26]
         tiny = np.linalg.norm(quat, axis=1) < 1e-6
@@ -157,5 +161,5 @@ class AnchoredEncoding:
             quat = matrix_to_quat(R).reshape(-1, 4)
         t0 = self.anchor(quat, joints, contacts)
         R = quat_to_matrix(quat).reshape(-1, 3, 3)
-        t = t0 + np.einsum("nij,nj->ni", R, v[:, 26:29])
+        t = t0 + np.einsum("nij,nj->ni", R, v[:, RESIDUAL])
         return np.concatenate([t, quat, joints], axis=1)
