@@ -19,7 +19,14 @@ import trimesh
 
 from data_prep.dataset import load_grasp_dataset
 from dexter_lm.cli import main
-from dexter_lm.cli.experiments import hidden_point_removal, partial_noisy_cloud, retrieval
+from dexter_lm.cli.experiments import (
+    _summary,
+    hidden_point_removal,
+    partial_noisy_cloud,
+    results_markdown,
+    retrieval,
+    type_fidelity_by_type,
+)
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.refinement import GraspRefiner
@@ -137,6 +144,11 @@ def test_results_tables_cover_every_method(results):
     assert "steer_0" in res["steering"] and "partial_noisy" in res["robustness"]
     assert "steer_1+refine" in res["steering"] and "full+refine" in res["robustness"]
     assert "**Steering**" in (results / "results.md").read_text()
+    for split in res["methods"].values():  # the tiny dataset's rows all have a known type
+        for s in split.values():
+            assert 0.0 <= s["type_fidelity"] <= 1.0 and s["type_fidelity_by_type"]["untyped"] == 0
+    table = "**Type fidelity by grasp type** (model + refine + rank;"
+    assert table in (results / "results.md").read_text()
     # the progress bar planned exactly the steps that ran: it ends at its total
     done = re.findall(r"results: 100%.*?\| (\d+)/(\d+)", progress)
     assert done and done[-1][0] == done[-1][1], progress[-300:]
@@ -155,6 +167,52 @@ def test_refined_retrieval_settles_the_drawn_grasps_on_the_rows_object(data):
         prox = HandObjectProximity(load_convex_pieces(obj.mesh_path, obj.scale))
         deep = prox.query(np.stack([q_raw, q_set])).max_penetration
         assert deep[1] <= max(deep[0], 0.003)
+
+
+def _verdict(grasp_type, fidelity=None, judged=True) -> dict:
+    """A judged grasp as ``evaluate_grasps`` lists it: the type_fidelity metric gives no value
+    to a grasp of no or an unknown type, and a grasp refused before the metrics has none."""
+    v = {"grasp_type": grasp_type, "success": bool(fidelity)}
+    if judged:
+        v["metrics"] = {} if fidelity is None else {"type_fidelity": float(fidelity)}
+    return v
+
+
+def test_results_report_type_fidelity_per_method_and_per_grasp_type():
+    verdicts = [
+        _verdict("Tripod", 1), _verdict("Tripod", 0), _verdict("Lateral", 1),
+        _verdict(None), _verdict("Dexonomy Ring"),  # no type, a type with no template
+        _verdict("Tripod", judged=False),  # refused before the metrics (joint limits)
+    ]  # fmt: skip
+    by_type = type_fidelity_by_type(verdicts)
+    assert by_type["type_fidelity"] == pytest.approx(2 / 3)
+    assert (by_type["n"], by_type["untyped"], by_type["unmeasured"]) == (3, 2, 1)
+    assert by_type["per_type"] == {"Lateral": {"n": 1, "type_fidelity": 1.0},
+                                   "Tripod": {"n": 2, "type_fidelity": 0.5}}  # fmt: skip
+    force = {"aggregate": {"n": 6, "success_rate": 0.5}, "grasps": verdicts}
+    raw = {"aggregate": {"n": 2, "success_rate": 0.0},
+           "grasps": [_verdict("Tripod", 0), _verdict("Lateral", 0)]}  # fmt: skip
+    results = {
+        "methods": {"unseen_obj": {"model": _summary(raw, None, None),
+                                   "model + refine + rank": _summary(force, None, None)}},
+        "steering": {}, "robustness": {}, "dexgraspnet": {},
+    }  # fmt: skip
+    lines = results_markdown(results).splitlines()
+    header = next(line for line in lines if line.startswith("| method |")).split(" | ")
+    col = header.index("type fidelity")
+    rows = {line.split(" | ")[0]: line.split(" | ") for line in lines if line.startswith("| model")}
+    assert rows["| model"][col] == "0.0 %" and rows["| model + refine + rank"][col] == "66.7 %"
+    start = lines.index(next(line for line in lines if line.startswith("**Type fidelity")))
+    assert "(model + refine + rank;" in lines[start]
+    assert lines[start + 2 : start + 7] == [
+        "| grasp type | unseen_obj |",
+        "|---|---|",
+        "| Lateral | 100.0 % (n=1) |",
+        "| Tripod | 50.0 % (n=2) |",
+        "| all of a known type | 66.7 % (n=3) |",
+    ]
+    assert "2 grasp(s) of no or an unknown grasp type are left out." in lines[start + 8]
+    assert "1 grasp(s) of a known type have no value" in lines[start + 8]
 
 
 def test_partial_clouds_see_part_of_the_object():

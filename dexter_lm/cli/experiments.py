@@ -10,6 +10,10 @@ types, both), four methods are judged with the same protocol and the same derive
   also settled and polished on the row's object as the model's grasps are (``+ refine``);
 - ``dataset``: the held-out rows' own grasps (stages derived like everyone else's).
 
+Each method's grasps also get their type fidelity (the ``type_fidelity`` metric of
+``dexter eval``, eval/metrics/taxonomy.py), over the grasps of a known type, and the main
+refined method gets it per grasp type.
+
 Then steering (Steer-0 … Steer-5: the first k contacts of the reference grasp forced), robustness
 to partial + noisy clouds (hidden-point removal from two virtual cameras, depth noise 4 mm
 growing with distance, lateral 1 mm), and the real DexGraspNet objects as extra unseen objects.
@@ -41,6 +45,7 @@ from dexter_lm.grasp.constants import STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
+from dexter_lm.grasp.taxonomy import known_grasp_type
 from dexter_lm.hand.kinematics import HandKinematics
 from dexter_lm.hand.model import ShadowHand
 from dexter_lm.hand.names import CONTACT_LINKS
@@ -53,7 +58,9 @@ from eval.api import evaluate_grasps
 SPLITS = ("unseen_obj", "unseen_grasp", "unseen_both")
 # Steer-0 … Steer-5: the first k reference contacts forced
 STEER_KS = range(6)
-METRICS = ["penetration", "q1", "contact", "diversity", "chamfer"]
+METRICS = ["penetration", "q1", "contact", "diversity", "chamfer", "type_fidelity"]
+# the method whose type fidelity is tabled per grasp type: the first of these that ran
+MAIN_REFINED = ("model + refine + rank", "model + refine", "model")
 
 
 # --------------------------------------------------------------------------- clouds
@@ -259,7 +266,44 @@ def _summary(force: dict, gravity: dict | None, parse: dict | None) -> dict:
             out[key] = a[source]
     if parse is not None:
         out["parse_rate"] = parse["parsed"] / max(parse["sequences"], 1)
+    by_type = type_fidelity_by_type(force["grasps"])
+    out["type_fidelity"] = by_type["type_fidelity"]
+    out["type_fidelity_by_type"] = by_type
     return out
+
+
+def type_fidelity_by_type(verdicts: list[dict]) -> dict:
+    """The share of judged grasps faithful to their grasp type, overall and per type, from
+    each verdict's ``type_fidelity`` (the per-grasp metric of ``dexter eval``,
+    :mod:`eval.metrics.taxonomy`: contacting links against the type's expected links).
+
+    Only grasps of a known type count (``n``); those without one, or of a type the templates
+    do not know, are left out and counted (``untyped``), as are typed grasps whose verdict has
+    no value (``unmeasured``: refused before the metrics ran, e.g. joints past their limits).
+    """
+    per_type: dict[str, list[float]] = {}
+    untyped = unmeasured = 0
+    for v in verdicts:
+        grasp_type = v.get("grasp_type")
+        if not known_grasp_type(grasp_type):
+            untyped += 1
+            continue
+        value = (v.get("metrics") or {}).get("type_fidelity")
+        if not isinstance(value, (int, float)) or not np.isfinite(value):
+            unmeasured += 1
+            continue
+        per_type.setdefault(grasp_type, []).append(float(value))
+    values = [x for xs in per_type.values() for x in xs]
+    return {
+        "type_fidelity": float(np.mean(values)) if values else None,
+        "n": len(values),
+        "untyped": untyped,
+        "unmeasured": unmeasured,
+        "per_type": {
+            t: {"n": len(xs), "type_fidelity": float(np.mean(xs))}
+            for t, xs in sorted(per_type.items())
+        },
+    }
 
 
 def steered_distances(rows, qpos: np.ndarray, k: int) -> list[float]:
@@ -560,8 +604,8 @@ def results_markdown(results: dict) -> str:
             "",
             "| method | n | success (force, all 6) | gravity all 6 | gravity ≥ 1 of 6 | Q1 | "
             "Q1 (DGB) | max pen. (mm) | contact dist. (mm) | Chamfer (cm) | "
-            "diversity (joints, rad) | parse |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "diversity (joints, rad) | type fidelity | parse |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, s in methods.items():
             lines.append(
@@ -570,9 +614,11 @@ def results_markdown(results: dict) -> str:
                 f"{_fmt(s.get('q1'))} | {_fmt(s.get('q1_bench'))} | "
                 f"{_fmt(s.get('max_penetration_mm'))} | "
                 f"{_fmt(s.get('contact_distance_mm'))} | {_fmt(s.get('chamfer_cm'))} | "
-                f"{_fmt(s.get('diversity_joints'))} | {_fmt(s.get('parse_rate'), True)} |"
+                f"{_fmt(s.get('diversity_joints'))} | {_fmt(s.get('type_fidelity'), True)} | "
+                f"{_fmt(s.get('parse_rate'), True)} |"
             )
         lines.append("")
+    lines += type_fidelity_markdown(results)
     if results["steering"]:
         lines += [
             "**Steering** (unseen objects; the reference grasp's first k contacts forced)",
@@ -629,6 +675,52 @@ def results_markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def type_fidelity_markdown(results: dict) -> list[str]:
+    """The per-grasp-type table of type fidelity of the main refined method (the first of
+    :data:`MAIN_REFINED` that ran), one column per held-out split; empty when none has it."""
+    methods = results["methods"]
+    main = next((m for m in MAIN_REFINED if any(m in ms for ms in methods.values())), None)
+    tables = {
+        split: ms[main]["type_fidelity_by_type"]
+        for split, ms in methods.items()
+        if main in ms and ms[main].get("type_fidelity_by_type")
+    }
+    if not tables:
+        return []
+
+    def cell(entry) -> str:
+        return "–" if not entry else f"{_fmt(entry['type_fidelity'], True)} (n={entry['n']})"
+
+    types = sorted({t for tab in tables.values() for t in tab["per_type"]})
+    lines = [
+        f"**Type fidelity by grasp type** ({main}; the grasp's contacting links against its "
+        "type's expected links, as `dexter eval` judges them)",
+        "",
+        "| grasp type | " + " | ".join(tables) + " |",
+        "|---|" + "---|" * len(tables),
+    ]
+    for t in types:
+        lines.append(f"| {t} | " + " | ".join(cell(tab["per_type"].get(t)) for tab in
+                                              tables.values()) + " |")  # fmt: skip
+    overall = [cell(tab if tab["n"] else None) for tab in tables.values()]
+    lines.append("| all of a known type | " + " | ".join(overall) + " |")
+    untyped = sum(tab["untyped"] for tab in tables.values())
+    unmeasured = sum(tab["unmeasured"] for tab in tables.values())
+    notes = []
+    if untyped:
+        notes.append(f"{untyped} grasp(s) of no or an unknown grasp type are left out.")
+    if unmeasured:
+        notes.append(
+            f"{unmeasured} grasp(s) of a known type have no value (refused before the metrics "
+            "ran, or judged into this folder before `dexter results` measured type fidelity: "
+            "rerun with a fresh --out) and are left out."
+        )
+    if notes:
+        lines += ["", " ".join(notes)]
+    lines.append("")
+    return lines
+
+
 HEADLINE_ROWS = ("model", "model + refine", "model + refine + rank", "w/o ER",
                  "w/o ER + refine + rank", "retrieval", "retrieval + refine + rank")  # fmt: skip
 
@@ -676,6 +768,12 @@ METHODS_LEGEND = """The methods:
 
 Every method's grasps get their pregrasp and squeeze from the same derive rule, the dataset's
 own included.
+
+`type fidelity` is the share of a method's grasps of a known grasp type (the held-out row's
+`grasp_type`) whose contacting links match that type's expected links, judged by the same
+`type_fidelity` metric as `dexter eval` (docs/taxonomy.md); the main refined method (`model +
+refine + rank`, or the first of `model + refine`, `model` that ran) also gets it per grasp type.
+Grasps of no or an unknown type are left out, and the table says how many.
 """
 
 

@@ -18,7 +18,9 @@ robustness to partial + noisy clouds, and the real DexGraspNet objects.
 Each model row also comes refined ("+ refine": fitted to its contacts on the cloud, settled and
 closed on the object's convex pieces, polished; docs/refinement.md) unless --no-refine, and
 ranked ("+ refine + rank": --candidates refined samples per row, the best kept by the Q1 of its
-settled contacts, no simulation) unless --candidates 1.
+settled contacts, no simulation) unless --candidates 1. Each method's row also gives its type
+fidelity (the share of its grasps of a known grasp type whose contacting links match the type's,
+by the type_fidelity metric of dexter eval), and the main refined method gets it per grasp type.
 
 Writes OUT/results.md (the tables) and OUT/results.json; --docs FILE writes the docs page
 (docs/results.md in this repository) and --readme FILE [FILE ...] updates the headline table
