@@ -218,3 +218,87 @@ def test_without_correction_is_the_solve_alone(solver, hand):
         d = [link_point_distance(back[i : i + 1], link, p[None], hand=hand)[0]
              for i, row in enumerate(contacts) for link, p in row]  # fmt: skip
         assert np.median(d) < 1e-3, (layout, np.median(d))
+
+
+@pytest.fixture(scope="module")
+def patches():
+    from dexter_lm.hand.patches import LinkPatches
+
+    return LinkPatches.build(8)
+
+
+def _patch_contacts(q: np.ndarray, solver: AnchorSolver, patches, links, seed: int):
+    """Contacts exactly at patch centres of the given links, and those patches."""
+    rng = np.random.default_rng(seed)
+    frames = solver.link_frames(q[:, 7:])
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    contacts, labels = [], []
+    for n in range(len(q)):
+        row, lab = [], []
+        for link in links:
+            li = CONTACT_LINKS.index(link)
+            k = int(rng.integers(patches.count))
+            T = frames[n, li]
+            palm = T[:3, :3] @ patches.centres[li, k] + T[:3, 3]
+            row.append((link, R[n] @ palm + q[n, :3]))
+            lab.append(k)
+        contacts.append(row)
+        labels.append(lab)
+    return contacts, labels
+
+
+def test_link_patches_are_deterministic_cells_of_each_links_surface(patches):
+    from dexter_lm.hand.patches import LinkPatches
+    from dexter_lm.hand.surface import HandSurface
+
+    assert patches.centres.shape == (len(CONTACT_LINKS), 8, 3)
+    np.testing.assert_array_equal(LinkPatches.build(8).centres, patches.centres)
+    back = LinkPatches.from_dict(patches.to_dict())
+    np.testing.assert_allclose(back.centres, patches.centres, atol=1e-7)
+    # every centre labels as its own patch, and each cell holds part of the link's surface
+    surface = HandSurface.sample(points_per_link=256, seed=1)
+    for li, link in enumerate(CONTACT_LINKS):
+        np.testing.assert_array_equal(patches.label(li, patches.centres[li]), np.arange(8))
+        counts = np.bincount(patches.label(li, surface.points_local[link]), minlength=8)
+        assert counts.min() > 0, (link, counts)
+    with pytest.raises(ValueError, match="expected shape"):
+        LinkPatches(np.zeros((3, 8, 3)))
+    with pytest.raises(ValueError, match="another list of hand links"):
+        LinkPatches.from_dict({"links": ["rh_palm"], "centres": patches.to_dict()["centres"]})
+
+
+def test_patch_solve_recovers_the_pose_where_points_alone_leave_a_turn(solver, hand, patches):
+    """Contacts at patch centres: the grasp's own patches are read back, and the point-to-point
+    fit puts the hand at its own pose with no correction at all, where the touch solve from the
+    same points leaves a turn."""
+    q = _poses(8, 31, hand)
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    contacts, labels = _patch_contacts(q, solver, patches, LINKS, 32)
+    enc = AnchoredEncoding(solver, layout="solved29", patches=patches)
+    assert enc.patch_labels(q, contacts) == labels
+    v = enc.encode(q, contacts)  # the grasps' own patches
+    np.testing.assert_allclose(v, enc.encode(q, contacts, labels))
+    bare = enc.decode(enc.without_correction(v), contacts, labels)
+    angle = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", bare[:, 3:7], q[:, 3:7])),
+                                         0, 1)) * 2)  # fmt: skip
+    assert angle.max() < 0.5, angle
+    # the rotation's weak middle prior leaves it a hair off, the position follows it
+    assert np.linalg.norm(bare[:, :3] - q[:, :3], axis=1).max() < 2e-3
+    back = enc.decode(v, contacts, labels)  # with the written correction: exact
+    np.testing.assert_allclose(back[:, :3], q[:, :3], atol=1e-9)
+    touch = AnchoredEncoding(solver, layout="solved29")
+    plain = touch.decode(touch.without_correction(touch.encode(q, contacts)), contacts)
+    turn = np.degrees(2 * np.arccos(np.clip(np.abs(np.einsum("ni,ni->n", plain[:, 3:7],
+                                                               q[:, 3:7])), 0, 1)))  # fmt: skip
+    assert np.median(turn) > 5 * max(np.median(angle), 0.1), (turn, angle)
+    # bad input: patches the encoding has no use for, or missing where it needs them
+    with pytest.raises(ValueError, match="need the solved29 layout"):
+        AnchoredEncoding(solver, layout="anchored29", patches=patches)
+    with pytest.raises(ValueError, match="has no contact patches"):
+        touch.decode(v, contacts, labels)
+    with pytest.raises(ValueError, match="needs each row's"):
+        enc.decode(v, contacts)
+    wrong = [row[:-1] + [None] for row in labels]
+    with pytest.raises(ValueError, match="has a point but no patch"):
+        enc.decode(v, contacts, wrong)

@@ -243,13 +243,14 @@ def test_demo_with_a_wrong_model_dir_says_so(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_path, capsys):
-    """Stage 5: a tiny model in the solved layout trains, samples, is probed, and its probe
-    becomes a row of a docs page's ablation table."""
+    """Stage 5: a tiny model in the solved layout, with contact patches, trains, samples, is
+    probed, and its probe becomes a row of a docs page's ablation table."""
     tiny = str(REPO / "configs" / "tiny.yaml")
     run = tmp_path / "solved"
     assert main(["train", "--config", tiny, "--data", str(data / "dataset"), "--output-dir",
                  str(run), "--no-progress", "model.action_layout=solved29",
-                 "data.position_dropout=0.0", "train.bin_label_sigma=1.0"]) == 0  # fmt: skip
+                 "data.position_dropout=0.0", "train.bin_label_sigma=1.0",
+                 "model.contact_patches=8"]) == 0  # fmt: skip
     splits = load_grasp_dataset(data / "dataset")[0]
     split = next(s for s in ("seen_val", "unseen_obj", "train") if len(splits.get(s, [])) > 0)
     out = tmp_path / "probe_solved"
@@ -265,6 +266,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     # error of any model of this layout
     assert 0.0 <= tf["palm_translation_mm_uncorrected_median"] < 1e3
     assert 0.0 <= tf["palm_rotation_deg_uncorrected_median"] <= 180.0
+    assert 0.0 <= tf["patch_accuracy"] <= 1.0  # the patches it names with the contacts given
     doc = tmp_path / "model.md"
     from dexter_lm.cli.probe_table import TABLE_BEGIN, TABLE_END
 
@@ -274,7 +276,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     text = doc.read_text()
     assert "old" not in text and text.endswith("after\n")
     row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
-    assert "| solved29, bin label sigma 1, position dropout 0 | 6 |" in row, row
+    assert "| solved29, bin label sigma 1, position dropout 0, contact patches 8 | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
     assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
     # bad input: no markers, no such probe

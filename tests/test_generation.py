@@ -197,3 +197,63 @@ def test_sampling_threads_auto_and_restored(tiny, cloud):
     with pytest.raises(ValueError, match="threads"):
         with torch_threads(-1):
             pass
+
+
+@pytest.fixture(scope="module")
+def patched(data_dir):
+    return tiny_model_and_processor(
+        data_dir, seed=0, model__action_layout="solved29", model__contact_patches=8,
+        model__contact_pointer=True, model__pointer_relative=True, data__position_dropout=0.0,
+    )  # fmt: skip
+
+
+def test_grammar_with_contact_patches_puts_one_after_each_position(patched):
+    _, p = patched
+    ids = p.ids
+    assert len(ids.patches) == 8
+    g = grammar(p)
+    g.force([ids.contact_start, ids.links[3], *ids.pos_bins[:3]])
+    allowed = g.allowed()[0]
+    assert allowed[list(ids.patches)].all() and allowed.sum() == 8
+    g.force([ids.patches[5]])
+    assert g.allowed()[0, ids.contact_end] and g.allowed()[0, ids.links[4]]
+    assert not g.allowed()[0, list(ids.patches)].any()
+    with pytest.raises(ValueError, match="not allowed"):
+        g.force([ids.patches[0]])
+
+
+def test_a_model_with_contact_patches_samples_them_steered_or_not(patched, cloud):
+    """Every written contact carries a patch the model chose, steered contacts too, and the
+    sampled grasp decodes through the patch fit."""
+    model, p = patched
+    pred = predict_grasps(model, p, cloud, "grasp it", num_samples=4, seed=0)
+    assert pred.stats["parsed"] == 4
+    for ids in pred.token_ids:
+        g = p.decode(ids)
+        assert len(g.patches) == len(g.contacts)
+        assert all(0 <= k < 8 for k in g.patches)
+    at = cloud[np.argmax(cloud[:, 2])]
+    steered = predict_grasps(model, p, cloud, "grasp it", contacts=[("rh_thdistal", at),
+                             "rh_ffdistal"], num_samples=3, seed=1)  # fmt: skip
+    assert steered.stats["parsed"] == 3
+    for row, ids in zip(steered.contacts, steered.token_ids):
+        assert row[0][0] == "rh_thdistal" and row[1][0] == "rh_ffdistal"
+        assert np.linalg.norm(row[0][1] - at) < 0.01  # the steered point, to a bin
+        assert all(k is not None for k in p.decode(ids).patches)
+    assert np.isfinite(steered.grasps.qpos).all()
+
+
+def test_contact_patches_travel_with_the_processor(patched, tmp_path):
+    from dexter_lm.modeling.processing_dexter import PATCHES_NAME, DexterProcessor
+
+    _, p = patched
+    p.save_pretrained(tmp_path / "proc")
+    back = DexterProcessor.from_pretrained(tmp_path / "proc")
+    assert back.grasp_tokenizer.contact_patches == 8 and back.ids.patches == p.ids.patches
+    np.testing.assert_allclose(back.patches.centres, p.patches.centres, atol=1e-7)
+    (tmp_path / "proc" / PATCHES_NAME).write_text("{not json")
+    with pytest.raises(ValueError, match="link_patches.json"):
+        DexterProcessor.from_pretrained(tmp_path / "proc")
+    (tmp_path / "proc" / PATCHES_NAME).unlink()
+    with pytest.raises(ValueError, match="link_patches.json"):
+        DexterProcessor.from_pretrained(tmp_path / "proc")

@@ -63,8 +63,10 @@ def test_spec_layouts_agree_with_joint_names():
 
 def test_spec_special_tokens_fixed_order_and_unique():
     tokens = SPEC.special_tokens()
-    assert SPEC.version == 2 and SPEC.reads == (1, 2)  # version 2 added a layout only
-    assert len(tokens) == len(set(tokens)) == 3 + 3 + 4 + 23 + 256 + 256
+    # version 2 added a layout only, version 3 the contact patch tokens after every older token
+    assert SPEC.version == 3 and SPEC.reads == (1, 2, 3)
+    assert len(tokens) == len(set(tokens)) == 3 + 3 + 4 + 23 + 256 + 256 + 32
+    assert tokens[-32] == "<patch_0>" and tokens[-33] == "<action_bin_255>"
     assert tokens[:10] == [
         "<|im_start|>",
         "<|im_end|>",
@@ -79,7 +81,7 @@ def test_spec_special_tokens_fixed_order_and_unique():
     ]
     assert tokens[10] == "<rh_palm>" and tokens[32] == "<rh_thdistal>"
     assert tokens[33] == "<pos_bin_0>" and tokens[288] == "<pos_bin_255>"
-    assert tokens[289] == "<action_bin_0>" and tokens[-1] == "<action_bin_255>"
+    assert tokens[289] == "<action_bin_0>" and tokens[-1] == "<patch_31>"
     assert SPEC.pad_token == SPEC.eos_token == "<|endoftext|>"
     assert "{instruction}" in SPEC.user_template
     assert SPEC.user_text("x").endswith("Query: x")
@@ -98,7 +100,8 @@ def _spec_data() -> dict:
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.update(version=3), "spec.version: 3"),
+        (lambda d: d.update(version=4), "spec.version: 4"),
+        (lambda d: d["patches"].update(count=0), "spec.patches.count"),
         (lambda d: d.pop("links"), "spec.links: missing"),
         (lambda d: d["links"].append("rh_palm"), "'rh_palm' listed twice"),
         (lambda d: d["bins"]["action"].update(count=1), "spec.bins.action.count: 1"),
@@ -211,7 +214,7 @@ def test_save_pretrained_round_trip(tmp_path):
     path = TOK.save_pretrained(tmp_path)
     assert path == tmp_path / "grasp_tokenizer.json"
     data = json.loads(path.read_text())
-    assert data["spec_version"] == 2 and data["layout"] == "dexter29"
+    assert data["spec_version"] == 3 and data["layout"] == "dexter29"
     loaded = GraspTokenizer.from_pretrained(tmp_path)
     rng = np.random.default_rng(3)
     actions = rng.normal(size=(64, 29))
@@ -493,3 +496,31 @@ def test_decode_malformed_names_index_and_token(edit, message):
     assert len(good) == 38 and good[6] == "<|contact_end|>"
     with pytest.raises(ValueError, match=message):
         TOK.decode(edit(list(good)))
+
+
+def test_contact_patches_are_written_after_each_position_and_read_back(tmp_path):
+    tok = GraspTokenizer(TOK.stats, SPEC, contact_patches=16)
+    action = np.zeros(29)
+    contacts = [("rh_thdistal", np.array([0.01, 0.02, -0.03])), ("rh_palm", None),
+                ("rh_ffdistal", np.array([-0.02, 0.0, 0.01]))]  # fmt: skip
+    tokens = tok.encode(action, contacts, patches=[3, None, 15])
+    assert tokens[1] == "<rh_thdistal>" and tokens[5] == "<patch_3>"
+    assert tokens[6] == "<rh_palm>" and tokens[7] == "<rh_ffdistal>" and tokens[11] == "<patch_15>"
+    back = tok.decode(tokens)
+    assert back.patches == [3, None, 15]
+    assert [link for link, _ in back.contacts] == ["rh_thdistal", "rh_palm", "rh_ffdistal"]
+    # saved and loaded with the count; a plain tokenizer reads no patches
+    loaded = GraspTokenizer.from_pretrained(tok.save_pretrained(tmp_path), SPEC)
+    assert loaded.contact_patches == 16 and loaded.decode(tokens).patches == [3, None, 15]
+    assert TOK.decode(TOK.encode(action, contacts)).patches == []
+    # bad input: a missing or out-of-range patch, a sequence without its patch token
+    with pytest.raises(ValueError, match=r"contacts\[0\] \(rh_thdistal\): patch None"):
+        tok.encode(action, contacts)
+    with pytest.raises(ValueError, match="patch 16 is not in 0..15"):
+        tok.encode(action, contacts, patches=[16, None, 0])
+    with pytest.raises(ValueError, match=r"tokens\[5\]: expected <patch_\*>"):
+        tok.decode(tokens[:5] + tokens[6:])
+    with pytest.raises(ValueError, match=r"tokens\[5\]: expected <patch_\*>.*got '<patch_20>'"):
+        tok.decode(tokens[:5] + ["<patch_20>"] + tokens[6:])
+    with pytest.raises(ValueError, match="contact_patches: 40 is not in 0..32"):
+        GraspTokenizer(TOK.stats, SPEC, contact_patches=40)

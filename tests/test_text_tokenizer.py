@@ -228,7 +228,7 @@ def test_load_text_tokenizer_from_tokenizer_json(tmp_path):
 
 
 def test_bad_inputs(tmp_path):
-    with pytest.raises(ValueError, match="vocab_size: 700 is too small.*at least 801"):
+    with pytest.raises(ValueError, match="vocab_size: 700 is too small.*at least 833"):
         train_text_tokenizer(INSTRUCTIONS, vocab_size=700)
     with pytest.raises(ValueError, match="texts: empty"):
         train_text_tokenizer([])

@@ -2,9 +2,10 @@
 # and the action layouts. Read by dexter_lm.tokenizer.spec.load_spec(); see README.md here.
 # Changing any token, count, order or layout is a new `version` (checkpoints record it).
 # `reads`: older versions whose checkpoints this spec still reads (version 2 only added the
-# anchored29 and solved29 layouts, so version-1 checkpoints load unchanged).
-version: 2
-reads: [1]
+# anchored29 and solved29 layouts, version 3 only the contact patch tokens, which come after
+# every older token, so older checkpoints load unchanged).
+version: 3
+reads: [1, 2]
 
 # ChatML (Qwen2.5 style). <|endoftext|> pads and ends a sequence, as in Qwen2.5's base tokenizer.
 chat:
@@ -22,7 +23,8 @@ vision:
   end: "<|vision_end|>"
 
 # The assistant's answer:
-#   <|contact_start|> (<rh_link> [<pos_bin_x> <pos_bin_y> <pos_bin_z>])* <|contact_end|>
+#   <|contact_start|> (<rh_link> [<pos_bin_x> <pos_bin_y> <pos_bin_z> [<patch_k>]])* <|contact_end|>
+# (<patch_k>: only in a model with contact patches, see `patches` below)
 #   <|action_start|> <action_bin_k> x D <|action_end|>
 grasp:
   contact_start: "<|contact_start|>"
@@ -69,6 +71,17 @@ bins:
     count: 256
     # 1st-99th percentile per dimension -> [-1, 1] (clipped), split into `count` uniform bins
     normalization: quantile_q01_q99
+
+# Contact patches: where on its link a contact sits, as one of `count` patches of the link's
+# surface (k-means over the link's collision surface, in the link's frame; the centres travel
+# with the model). A model with patches writes "<patch_k>" after each contact's position; the
+# solved layout then fits the palm pose point to point (the patch centres onto the contact
+# points) instead of sliding the points over the links' surfaces. Written "<" + prefix + "_" +
+# k + ">"; a model uses the first K of them (K <= count, its grasp tokenizer's
+# `contact_patches`).
+patches:
+  prefix: patch
+  count: 32
 
 # Action vectors the grasp tokenizer can carry, one <action_bin_k> per field, in this order.
 layouts:

@@ -8,7 +8,8 @@ Per split (default seen_val and unseen_obj):
   action tokens (for an anchored or solved model, the palm pose is solved from those contacts
   and the predicted tokens exactly as at generation), so the errors say how well the model
   writes a grasp given the contacts: palm translation (mm), palm rotation (deg), joints (mean
-  |Δ|, rad), and the contact positions it writes after the reference link tokens (mm).
+  |Δ|, rad), the contact positions it writes after the reference link tokens (mm) and, for a
+  model with contact patches, the share of contacts whose patch it names right.
   For an anchored or solved model it also gives the **uncorrected solve**: the palm pose
   decoded from the reference contacts and the reference joints with the correction the model
   writes set to none (no rotation correction, no position residual). That is the floor the
@@ -56,9 +57,11 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
     """Errors of the model's most likely answer tokens with the reference answer in context."""
     pos_ids = set(processor.ids.pos_bins)
     act_ids = set(processor.ids.action_bins)
+    patch_ids = set(processor.ids.patches)
     pos_index = torch.tensor(list(processor.ids.pos_bins))
     act_index = torch.tensor(list(processor.ids.action_bins))
-    t_err, r_err, j_err, c_err = [], [], [], []
+    patch_index = torch.tensor(list(processor.ids.patches), dtype=torch.long)
+    t_err, r_err, j_err, c_err, patch_hit = [], [], [], [], []
     floor_t, floor_r = [], []
     rng = np.random.default_rng(0)
     for start in range(0, len(rows), batch):
@@ -86,6 +89,8 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
         # (an unconstrained argmax could name another kind of token there)
         pos_pick = pos_index[logits[:, :-1][..., pos_index].argmax(-1)]
         act_pick = act_index[logits[:, :-1][..., act_index].argmax(-1)]
+        if patch_ids:
+            patch_pick = patch_index[logits[:, :-1][..., patch_index].argmax(-1)]
         for k, (r, ex) in enumerate(zip(chunk, examples)):
             ids = list(ex["input_ids"])
             start_answer = next(i for i, lab in enumerate(ex["labels"]) if lab != -100)
@@ -98,6 +103,8 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
                 elif tok in pos_ids:
                     pos_true.append(tok)
                     pos_pred.append(int(pos_pick[k, i - 1]))
+                elif tok in patch_ids:  # the reference patch stays in context
+                    patch_hit.append(int(patch_pick[k, i - 1]) == tok)
             g = processor.decode(mixed[start_answer:], ex["centre"])
             ref = np.asarray(r["grasp"], np.float64)
             t_err.append(np.linalg.norm(g.action[:3] - ref[:3]))
@@ -127,6 +134,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
         "palm_rotation_deg_median": float(np.median(r_err)),
         "joints_rad_mean": float(np.mean(j_err)),
         "contact_position_mm_median": 1e3 * float(np.median(c_err)) if c_err else None,
+        **({"patch_accuracy": float(np.mean(patch_hit))} if patch_hit else {}),
         **floor,
     }
 
@@ -143,7 +151,10 @@ def uncorrected_errors(processor, rows, centres) -> tuple[list[float], list[floa
         [(link, p - c) for link, p in (_contacts(r) if processor.with_contacts else [])]
         for r, c in zip(rows, centres)
     ]
-    solved = enc.decode(enc.without_correction(enc.encode(actions, contacts)), contacts)
+    patches = enc.patch_labels(actions, contacts) if enc.patches is not None else None
+    solved = enc.decode(
+        enc.without_correction(enc.encode(actions, contacts, patches)), contacts, patches
+    )
     t = np.linalg.norm(solved[:, :3] - actions[:, :3], axis=1)
     r = np.degrees(rotation_angle_between(solved[:, 3:7], actions[:, 3:7]))
     return [float(x) for x in t], [float(x) for x in r]

@@ -10,7 +10,8 @@ DESCRIPTION = """Measure a model quickly on fixed rows of a dataset's splits (de
 unseen_obj), so that every change to the model is measured the same way before a long run:
 
   teacher-forced  the reference answer in context, the most likely token at each position:
-                  palm translation (mm), rotation (deg), joints (rad), contact positions (mm)
+                  palm translation (mm), rotation (deg), joints (rad), contact positions (mm),
+                  and for a model with contact patches the share of patches named right
   sampled         one sample per row: error to the nearest reference grasp of the object, and
                   the raw force-protocol success of that sample (--refine: also refined)
 
@@ -43,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     parser.add_argument(
         "--position-temperature", type=float, default=None,
-        help="temperature of the contact position bins alone (default: 1; 0: greedy)",
+        help="temperature of the contact position bins (and patches) alone (default: 1; "
+        "0: greedy)",
     )  # fmt: skip
     parser.add_argument(
         "--compare", type=Path, nargs="+", default=None, metavar="PROBE_JSON",

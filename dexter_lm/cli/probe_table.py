@@ -28,6 +28,7 @@ DESIGN_KEYS = (
     ("model", "contact_pointer", False),
     ("model", "pointer_relative", False),
     ("data", "grasp_type_prompt", 0.0),
+    ("model", "contact_patches", 0),
 )
 
 

@@ -1,9 +1,11 @@
 """The grasp grammar as a small, batched state machine over token ids.
 
-    <|contact_start|> (<link> <pos> <pos> <pos>)* <|contact_end|>     (no link twice)
+    <|contact_start|> (<link> <pos> <pos> <pos> [<patch>])* <|contact_end|>     (no link twice)
     <|action_start|> <action_bin> × D <|action_end|> <|im_end|>
 
-(w/o-ER models: the action part only.) ``allowed()`` gives, for every row of a batch, the set of
+(w/o-ER models: the action part only; ``<patch>`` only for a model with contact patches, whose
+``GrammarIds.patches`` are then its patch tokens: one follows every contact's position.)
+``allowed()`` gives, for every row of a batch, the set of
 tokens that keep the sequence parseable; masking the logits with it before sampling makes every
 sampled sequence parse, whatever the weights. ``require_positions=False`` also admits link-only
 contacts (the tokenizer's position-dropout form).
@@ -18,12 +20,13 @@ from transformers import LogitsProcessor
 
 from dexter_lm.modeling.processing_dexter import GrammarIds
 
-# states
+# states (PATCH: after a contact's position, in a model with contact patches)
 START, CONTACTS, AFTER_LINK, POS1, POS2, AFTER_CONTACTS, ACTIONS, AFTER_ACTIONS, END_TURN, DONE = (
     range(10)
 )
+PATCH = 10
 # token classes
-OTHER, C_START, C_END, A_START, A_END, LINK, POS, ACT, IM_END = range(9)
+OTHER, C_START, C_END, A_START, A_END, LINK, POS, ACT, IM_END, PATCH_TOKEN = range(10)
 
 
 class GraspGrammar:
@@ -66,6 +69,8 @@ class GraspGrammar:
         cls[list(ids.links)] = LINK
         cls[list(ids.pos_bins)] = POS
         cls[list(ids.action_bins)] = ACT
+        cls[list(ids.patches)] = PATCH_TOKEN
+        self.with_patches = bool(ids.patches)
         self.token_class = cls.to(self.device)
         self.link_index = torch.full((self.vocab_size,), -1, dtype=torch.long)
         self.link_index[list(ids.links)] = torch.arange(len(ids.links))
@@ -94,6 +99,7 @@ class GraspGrammar:
                 mask([ids.action_end]),  # AFTER_ACTIONS
                 mask([ids.im_end]),  # END_TURN
                 mask([ids.pad]),  # DONE: padding until the batch finishes
+                mask(ids.patches),  # PATCH
             ]
         ).to(self.device)
         self.reset(batch_size)
@@ -112,6 +118,11 @@ class GraspGrammar:
     @property
     def done(self) -> torch.Tensor:
         return self.state == DONE
+
+    @property
+    def actions_done(self) -> torch.Tensor:
+        """(B,) bool: the last action bin is written (the rest of the answer is forced)."""
+        return (self.state == AFTER_ACTIONS) | (self.state == END_TURN) | (self.state == DONE)
 
     def allowed(self) -> torch.Tensor:
         """(B, V) bool: the tokens each row may take next."""
@@ -151,7 +162,8 @@ class GraspGrammar:
         pos = c == POS
         new[pos & (s == AFTER_LINK)] = POS1
         new[pos & (s == POS1)] = POS2
-        new[pos & (s == POS2)] = CONTACTS
+        new[pos & (s == POS2)] = PATCH if self.with_patches else CONTACTS
+        new[c == PATCH_TOKEN] = CONTACTS
         new[c == A_START] = ACTIONS
         act = c == ACT
         self.n_actions[act] += 1

@@ -7,8 +7,10 @@ grammar mask, temperature and top-p. Tokens the grammar forces once the last act
 
 Steering (DextER's Steer-k): the user's contacts are forced as the start of the contact section.
 A contact with a position forces the link and its three position bins; a link-only contact
-forces the link and lets the model choose the position. Positions are in the object frame and
-must lie inside the grasp tokenizer's range (ValueError otherwise, never clipped).
+forces the link and lets the model choose the position. A model with contact patches chooses
+each contact's patch (where on the link it touches) itself, steered or not. Positions are in
+the object frame and must lie inside the grasp tokenizer's range (ValueError otherwise, never
+clipped).
 """
 
 from __future__ import annotations
@@ -24,8 +26,8 @@ from transformers import TopPLogitsWarper
 
 from dexter_lm.generation.grammar import (
     ACTIONS,
-    AFTER_ACTIONS,
     AFTER_LINK,
+    PATCH,
     POS1,
     POS2,
     GraspGrammar,
@@ -97,7 +99,7 @@ def steering_schedule(
         seen.add(link)
         schedule.append(ids.links[processor.spec.links.index(link)])
         if xyz is None:
-            schedule += [FREE] * 3
+            schedule += [FREE] * (4 if ids.patches else 3)
         else:
             lo, hi = gt.stats.contact_min, gt.stats.contact_max
             outside = (xyz < lo) | (xyz > hi)
@@ -110,6 +112,8 @@ def steering_schedule(
                 )
             bins = gt.positions_to_bins(xyz[None], clip=False)[0]
             schedule += [ids.pos_bins[int(b)] for b in bins]
+            if ids.patches:
+                schedule.append(FREE)
     return schedule
 
 
@@ -145,7 +149,7 @@ def predict_grasps(
     ``action_temperature``: the temperature of the action bins alone (None: ``temperature``;
     0: the most likely bin), so that contacts can be sampled for variety while the pose that
     realises them is decoded precisely; ``position_temperature`` likewise for the contact
-    position bins (the link tokens keep ``temperature``). ``examples``: for a model with
+    position bins and patches (the link tokens keep ``temperature``). ``examples``: for a model with
     retrieval in context, one retrieved grasp's token ids per sample
     (:meth:`DexterProcessor.example_ids`); each sample is then prompted with its own.
     """
@@ -238,7 +242,8 @@ def _sample(
     pointer = model.pointer
     prompt_memory = out.pointer_memory
     d = processor.grasp_tokenizer.action_dim
-    limit = max_new_tokens or (3 + 4 * len(processor.spec.links) + d + 3)
+    per_contact = 5 if processor.ids.patches else 4
+    limit = max_new_tokens or (3 + per_contact * len(processor.spec.links) + d + 3)
     top_p_warp = TopPLogitsWarper(top_p) if top_p < 1 else None
 
     all_ids: list[list[int]] = []
@@ -275,7 +280,7 @@ def _sample(
                 st = grammar.state
                 temp = torch.full(st.shape, float(temperature))
                 temp[st == ACTIONS] = t_act
-                temp[(st == AFTER_LINK) | (st == POS1) | (st == POS2)] = t_pos
+                temp[(st == AFTER_LINK) | (st == POS1) | (st == POS2) | (st == PATCH)] = t_pos
                 tok = _sample_rows(scores, temp, top_p_warp, gen)
             elif temperature == 0:
                 tok = scores.argmax(-1)
@@ -287,7 +292,7 @@ def _sample(
             steps.append(tok)
             if constrained:
                 grammar.step(tok)
-                if bool((grammar.state >= AFTER_ACTIONS).all()):
+                if bool(grammar.actions_done.all()):
                     # the rest is forced: append it without running the model
                     tail = [processor.ids.action_end, processor.ids.im_end]
                     break

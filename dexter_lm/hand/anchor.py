@@ -288,3 +288,82 @@ class AnchorSolver:
         best = np.argmin(cost, axis=1)
         out[solve] = R[np.arange(m), best]
         return out
+
+    def fit_points(
+        self,
+        joints: np.ndarray,
+        contacts: list[list[tuple[int, np.ndarray]]],
+        targets: list[list[np.ndarray]],
+        frames: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Palm rotations (N, 3, 3) and positions (N, 3) that put given points of the links
+        onto the contacts, point to point: ``targets[r][k]`` (3,) is the point of contact k's
+        link, in that link's frame, that touches contact k's point (a contact patch's centre,
+        :mod:`dexter_lm.hand.patches`). Weighted Kabsch in closed form, with the same weak
+        prior as :meth:`rotation` (the grasp middle at the frame's origin), so two contacts
+        fix the turn about their line. A row with fewer than :data:`ROTATION_MIN_CONTACTS`
+        contacts gets the identity and the position that puts its middle at the origin."""
+        joints = np.atleast_2d(np.asarray(joints, np.float64))
+        n = len(joints)
+        if len(contacts) != n or len(targets) != n:
+            raise ValueError(f"contacts / targets: {len(contacts)} / {len(targets)} lists for "
+                             f"{n} poses")  # fmt: skip
+        frames = self.link_frames(joints) if frames is None else frames
+        mid = self.middle(frames)  # (N, 3) palm frame
+        R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        t = -mid.copy()
+        for r, (cs, ts) in enumerate(zip(contacts, targets, strict=True)):
+            if len(cs) != len(ts):
+                raise ValueError(f"row {r}: {len(cs)} contacts but {len(ts)} target points")
+            if len(cs) < ROTATION_MIN_CONTACTS:
+                continue
+            links = np.array([li for li, _ in cs], dtype=np.int64)
+            p = np.stack([np.asarray(x, np.float64) for _, x in cs])  # object side
+            loc = np.stack([np.asarray(x, np.float64) for x in ts])
+            Tl = frames[r, links]
+            a = np.einsum("pij,pj->pi", Tl[:, :3, :3], loc) + Tl[:, :3, 3]  # palm frame
+            w = np.r_[np.ones(len(p)), CENTRE_PRIOR]
+            P = np.vstack([p, np.zeros(3)])
+            A = np.vstack([a, mid[r]])
+            cp = (w[:, None] * P).sum(0) / w.sum()
+            ca = (w[:, None] * A).sum(0) / w.sum()
+            H = ((P - cp) * w[:, None]).T @ (A - ca)
+            U, _, Vt = np.linalg.svd(H)
+            D = np.eye(3)
+            D[2, 2] = np.sign(np.linalg.det(U @ Vt))
+            R[r] = U @ D @ Vt
+            t[r] = cp - R[r] @ ca
+        return R, t
+
+    def fit_translation(
+        self,
+        quat: np.ndarray,
+        joints: np.ndarray,
+        contacts: list[list[tuple[int, np.ndarray]]],
+        targets: list[list[np.ndarray]],
+        frames: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Palm positions (N, 3) for rotations ``quat`` (N, 4) that put the links' given
+        points (``targets``, as in :meth:`fit_points`) onto the contacts, point to point (the
+        mean offset). A row with fewer than :data:`ROTATION_MIN_CONTACTS` contacts gets
+        :meth:`translation`'s answer (one point onto its link's surface, or none: the middle
+        at the origin)."""
+        quat = np.atleast_2d(np.asarray(quat, np.float64))
+        n = len(quat)
+        frames = self.link_frames(joints) if frames is None else frames
+        few = [r for r in range(n) if len(contacts[r]) < ROTATION_MIN_CONTACTS]
+        t = np.zeros((n, 3))
+        if few:
+            t[few] = self.translation(quat[few], np.atleast_2d(joints)[few],
+                                      [contacts[r] for r in few], frames[few])  # fmt: skip
+        R = quat_to_matrix(quat).reshape(n, 3, 3)
+        for r in range(n):
+            if len(contacts[r]) < ROTATION_MIN_CONTACTS:
+                continue
+            links = np.array([li for li, _ in contacts[r]], dtype=np.int64)
+            p = np.stack([np.asarray(x, np.float64) for _, x in contacts[r]])
+            loc = np.stack([np.asarray(x, np.float64) for x in targets[r]])
+            Tl = frames[r, links]
+            a = np.einsum("pij,pj->pi", Tl[:, :3, :3], loc) + Tl[:, :3, 3]
+            t[r] = p.mean(0) - R[r] @ a.mean(0)
+        return t

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from dexter_lm.geometry.normals import estimate_normals
+from dexter_lm.hand.patches import LinkPatches
 from dexter_lm.io.atomic import atomic_write_json
 from dexter_lm.retrieval import RetrievalIndex
 from dexter_lm.tokenizer.anchored import AnchoredEncoding
@@ -36,6 +37,7 @@ from dexter_lm.tokenizer.text_tokenizer import build_answer, build_prompt, load_
 from dexter_lm.training.augment import rotate_contacts, rotate_pose
 
 CONFIG_NAME = "dexter_processor.json"
+PATCHES_NAME = "link_patches.json"
 POINT_FEATURES = ("xyz", "xyz_normal")
 IGNORE_INDEX = -100
 
@@ -53,6 +55,7 @@ class GrammarIds:
     links: tuple[int, ...]  # spec.links order
     pos_bins: tuple[int, ...]
     action_bins: tuple[int, ...]
+    patches: tuple[int, ...] = ()  # the contact patch tokens a model writes (none: no patches)
 
 
 def check_points(points: Any, name: str = "points") -> np.ndarray:
@@ -81,6 +84,7 @@ class DexterProcessor:
         point_features: str = "xyz",
         retrieval: RetrievalIndex | None = None,
         bin_features: bool = False,
+        patches: LinkPatches | None = None,
     ) -> None:
         if int(num_points) < 1:
             raise ValueError(f"num_points: must be >= 1, got {num_points}")
@@ -117,7 +121,26 @@ class DexterProcessor:
                 f"layout: {self.data_layout.name!r} does not start with tx, ty, tz; the "
                 f"processor shifts the translation into the centred frame"
             )
-        self.anchored = AnchoredEncoding(layout=self.layout.name) if self.layout.anchored else None
+        # contact patches: where on its link each contact sits, written after its position
+        k = grasp_tokenizer.contact_patches
+        self.patches = None
+        if k:
+            if not self.layout.anchored or not self.with_contacts:
+                raise ValueError(f"contact patches: need contacts and an anchored layout that "
+                                 f"solves the rotation, not {self.layout.name!r}")  # fmt: skip
+            if self.bin_features:
+                raise ValueError("contact patches: not available with numeric bin features")
+            self.patches = patches if patches is not None else LinkPatches.build(k)
+            if self.patches.count != k:
+                raise ValueError(f"contact patches: {self.patches.count} centres per link for a "
+                                 f"grasp tokenizer with {k}")  # fmt: skip
+        elif patches is not None:
+            raise ValueError("patches: this grasp tokenizer writes no contact patches")
+        self.anchored = (
+            AnchoredEncoding(layout=self.layout.name, patches=self.patches)
+            if self.layout.anchored
+            else None
+        )
         s = self.spec
         self.vision_pad_id = self._id(s.vision_pad)
         self.ids = GrammarIds(
@@ -130,6 +153,7 @@ class DexterProcessor:
             links=tuple(self._id(t) for t in s.link_tokens),
             pos_bins=tuple(self._id(t) for t in s.pos_tokens),
             action_bins=tuple(self._id(t) for t in s.action_tokens),
+            patches=tuple(self._id(t) for t in s.patch_tokens[:k]),
         )
         self._id_to_token = {i: t for t, i in self._vocab_items()}
 
@@ -238,12 +262,24 @@ class DexterProcessor:
     def example_ids(self, action: np.ndarray, contacts: Sequence[Contact] | None) -> list[int]:
         """A retrieved grasp (centred action in the data layout, centred contacts) as token ids
         in the answer's format (anchored like an answer, for an anchored model)."""
+        patches = self.patch_labels(action, contacts)
         if self.anchored is not None:
-            action = self.anchored.encode(np.asarray(action)[None], [contacts or []])[0]
+            action = self.anchored.encode(
+                np.asarray(action)[None], [contacts or []], None if patches is None else [patches]
+            )[0]
         tokens = self.grasp_tokenizer.encode(
-            action, contacts if self.with_contacts else None, clip=True
+            action, contacts if self.with_contacts else None, clip=True, patches=patches
         )
         return self.grasp_token_ids(tokens)
+
+    def patch_labels(
+        self, action: np.ndarray, contacts: Sequence[Contact] | None
+    ) -> list[int | None] | None:
+        """Each contact's patch at the grasp's own pose (centred action in the data layout);
+        None for a processor without contact patches."""
+        if self.patches is None or contacts is None:
+            return None
+        return self.anchored.patch_labels(np.asarray(action)[None], [contacts])[0]
 
     def grasp_token_ids(self, tokens: Sequence[str]) -> list[int]:
         return [self._id(t) for t in tokens]
@@ -255,13 +291,19 @@ class DexterProcessor:
         *,
         clip: bool = True,
         anchored: bool = False,
+        patches: Sequence[int | None] | None = None,
     ) -> list[int]:
         """Assistant answer ids for a *centred* action (in the data layout) and contacts
         (None: actions only); an anchored processor writes the action relative to them
-        (``anchored=True``: ``action`` is already the anchored vector)."""
+        (``anchored=True``: ``action`` is already the anchored vector, and ``patches`` the
+        contacts' patches where the processor has them; else they are the action's own)."""
+        if self.patches is not None and not anchored:
+            patches = self.patch_labels(action, contacts)
         if self.anchored is not None and not anchored:
-            action = self.anchored.encode(np.asarray(action)[None], [contacts or []])[0]
-        tokens = self.grasp_tokenizer.encode(action, contacts, clip=clip)
+            action = self.anchored.encode(
+                np.asarray(action)[None], [contacts or []], None if patches is None else [patches]
+            )[0]
+        tokens = self.grasp_tokenizer.encode(action, contacts, clip=clip, patches=patches)
         text = build_answer(tokens, self.spec)
         return self.tokenizer.encode(text, add_special_tokens=False)
 
@@ -279,22 +321,29 @@ class DexterProcessor:
         with_example = [i for i, x in enumerate(examples) if x is not None]
         ex_actions = [examples[i][0] for i in with_example]
         ex_contacts = [list(examples[i][1]) if self.with_contacts else [] for i in with_example]
+        patches = [None] * n
+        ex_patches = [None] * len(ex_actions)
         if self.anchored is not None and prepared:
-            both = self.anchored.encode(
-                np.stack(actions + ex_actions), [c or [] for c in contacts] + ex_contacts
-            )
+            every_c = [c or [] for c in contacts] + ex_contacts
+            every_a = np.stack(actions + ex_actions)
+            every_p = None
+            if self.patches is not None:
+                every_p = self.anchored.patch_labels(every_a, every_c)
+                patches, ex_patches = every_p[:n], every_p[n:]
+            both = self.anchored.encode(every_a, every_c, every_p)
             actions, ex_actions = list(both[:n]), list(both[n:])
-        example_of = dict(zip(with_example, zip(ex_actions, ex_contacts)))
+        example_of = dict(zip(with_example, zip(ex_actions, ex_contacts, ex_patches)))
         out = []
         for i, (e, a, cs) in enumerate(zip(prepared, actions, contacts)):
             shown = None
             if i in example_of:
-                ea, ec = example_of[i]
+                ea, ec, ep = example_of[i]
                 tokens = self.grasp_tokenizer.encode(ea, ec if self.with_contacts else None,
-                                                     clip=True)  # fmt: skip
+                                                     clip=True, patches=ep)  # fmt: skip
                 shown = self.grasp_token_ids(tokens)
             prompt = self.prompt_ids(e["instruction"], shown)
-            answer = self.answer_ids(a, cs, clip=True, anchored=self.anchored is not None)
+            answer = self.answer_ids(a, cs, clip=True, anchored=self.anchored is not None,
+                                     patches=patches[i])  # fmt: skip
             out.append({
                 "input_ids": prompt + answer,
                 "labels": [IGNORE_INDEX] * len(prompt) + answer,
@@ -442,14 +491,16 @@ class DexterProcessor:
         frame by ``centre``."""
         g = self.grasp_tokenizer.decode(self.ids_to_tokens(ids))
         if self.anchored is not None:
-            action = self.anchored.decode(g.action[None], [g.contacts])[0]
-            g = DecodedGrasp(action, g.contacts, self.data_layout.name, g.has_contact_block)
+            patches = [g.patches] if self.patches is not None else None
+            action = self.anchored.decode(g.action[None], [g.contacts], patches)[0]
+            g = DecodedGrasp(action, g.contacts, self.data_layout.name, g.has_contact_block,
+                             g.patches)  # fmt: skip
         if centre is None:
             return g
         c = np.asarray(centre, dtype=np.float64)
         contacts = [(link, None if xyz is None else xyz + c) for link, xyz in g.contacts]
         return DecodedGrasp(
-            self.uncentre_action(g.action, c), contacts, g.layout, g.has_contact_block
+            self.uncentre_action(g.action, c), contacts, g.layout, g.has_contact_block, g.patches
         )
 
     # -- persistence ----------------------------------------------------------------------------
@@ -474,6 +525,8 @@ class DexterProcessor:
         self.grasp_tokenizer.save_pretrained(d)
         if self.retrieval is not None:
             self.retrieval.save(d)
+        if self.patches is not None:
+            atomic_write_json(d / PATCHES_NAME, self.patches.to_dict())
         atomic_write_json(d / CONFIG_NAME, self.to_dict())
         return d
 
@@ -493,9 +546,17 @@ class DexterProcessor:
                 f"processor: spec_version {cfg.get('spec_version')!r} is not one the installed "
                 f"tokenizer spec reads ({list(spec.reads)})"
             )
+        grasp_tokenizer = GraspTokenizer.from_pretrained(d, spec)
+        patches = None
+        if grasp_tokenizer.contact_patches:
+            path = d / PATCHES_NAME
+            try:
+                patches = LinkPatches.from_dict(json.loads(path.read_text(encoding="utf-8")))
+            except (OSError, json.JSONDecodeError, ValueError) as exc:
+                raise ValueError(f"processor: cannot read {str(path)!r} ({exc})") from None
         return cls(
             load_text_tokenizer(d, spec),
-            GraspTokenizer.from_pretrained(d, spec),
+            grasp_tokenizer,
             num_points=int(cfg["num_points"]),
             num_visual_tokens=int(cfg["num_visual_tokens"]),
             spec=spec,
@@ -503,6 +564,7 @@ class DexterProcessor:
             point_features=str(cfg.get("point_features", "xyz")),
             retrieval=RetrievalIndex.load(d) if cfg.get("retrieval") else None,
             bin_features=bool(cfg.get("bin_features", False)),
+            patches=patches,
         )
 
 
@@ -554,6 +616,7 @@ def fit_grasp_tokenizer(
     layout: str = "dexter29",
     spec: TokenizerSpec | None = None,
     anchored_contacts: Sequence[Sequence[Contact]] | None = None,
+    patches: LinkPatches | None = None,
 ) -> GraspTokenizer:
     """Fit the statistics in the processor's centred frame.
 
@@ -561,7 +624,8 @@ def fit_grasp_tokenizer(
     ``contact_points`` (M, 3) with their objects' centres ``contact_centres`` (M, 3). For an
     anchored token ``layout``, ``anchored_contacts[i]`` are the (centred) contacts row i is
     written with (as training writes them, positions dropped alike), which its residual is
-    measured from.
+    measured from. ``patches``: the contact patches the answers write (their rotation solve
+    is then the point-to-point fit, with each training grasp's own patches).
     """
     spec = spec if spec is not None else load_spec()
     a = np.array(actions, dtype=np.float64)
@@ -570,5 +634,5 @@ def fit_grasp_tokenizer(
     if spec.layout(layout).anchored:
         if anchored_contacts is None or len(anchored_contacts) != len(a):
             raise ValueError(f"anchored_contacts: layout {layout!r} needs each row's contacts")
-        a = AnchoredEncoding(layout=layout).encode(a, anchored_contacts)
-    return GraspTokenizer.fit(a, p, layout, spec)
+        a = AnchoredEncoding(layout=layout, patches=patches).encode(a, anchored_contacts)
+    return GraspTokenizer.fit(a, p, layout, spec, 0 if patches is None else patches.count)

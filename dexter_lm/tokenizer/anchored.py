@@ -26,6 +26,13 @@ that lets the hand with the joints written touch the contacts written with the l
 grasp's shape (the joints) already fix most of the hand's orientation, the way DRO-Grasp
 solves its pose from predicted hand-object distances.
 
+With contact patches (:mod:`dexter_lm.hand.patches`), each contact also names where on its
+link it sits, and ``R_anchor`` and ``t_anchor`` put those patches' centres onto the contact
+points (a closed-form point-to-point fit, :meth:`AnchorSolver.fit_points` and
+:meth:`~AnchorSolver.fit_translation`), where the points alone leave the hand free to slide.
+The patches of a training grasp are read off its own pose
+(:meth:`AnchoredEncoding.patch_labels`); a model writes them as tokens after each contact.
+
 Vectors here are in the frame the contacts are given in (the processor's centred frame).
 """
 
@@ -39,10 +46,12 @@ from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.rotation import canonical_quat, matrix_to_quat, quat_to_matrix
 from dexter_lm.hand.anchor import AnchorSolver
 from dexter_lm.hand.names import CONTACT_LINKS
+from dexter_lm.hand.patches import LinkPatches
 
 ANCHORED_LAYOUT = "anchored29"
 SOLVED_LAYOUT = "solved29"
 Contacts = Sequence[tuple[str, "np.ndarray | None"]]
+Patches = Sequence["int | None"]  # per contact: its patch, None where it has no point
 # where the model's own correction sits in an anchored vector: the position residual (both
 # layouts) and the rotation correction (solved29)
 RESIDUAL = slice(26, 29)
@@ -58,8 +67,25 @@ def _anchors(contacts: Contacts) -> list[tuple[int, np.ndarray]]:
     ]
 
 
-def _key(joints: np.ndarray, anchors: list[tuple[int, np.ndarray]]) -> bytes:
-    return joints.tobytes() + b"".join(bytes([li]) + p.tobytes() for li, p in anchors)
+def _anchor_patches(contacts: Contacts, patches: Patches | None) -> list[int] | None:
+    """The patches of the contacts :func:`_anchors` keeps, in its order (None: no patches)."""
+    if patches is None:
+        return None
+    if len(patches) != len(contacts):
+        raise ValueError(f"patches: {len(patches)} for {len(contacts)} contacts")
+    out = []
+    for (link, xyz), k in zip(contacts, patches):
+        if xyz is None or link not in CONTACT_LINKS:
+            continue
+        if k is None:
+            raise ValueError(f"patches: contact {link!r} has a point but no patch")
+        out.append(int(k))
+    return out
+
+
+def _key(joints: np.ndarray, anchors: list[tuple[int, np.ndarray]], patches=None) -> bytes:
+    key = joints.tobytes() + b"".join(bytes([li]) + p.tobytes() for li, p in anchors)
+    return key if patches is None else key + b"|" + bytes(patches)
 
 
 class AnchoredEncoding:
@@ -72,11 +98,16 @@ class AnchoredEncoding:
         solver: AnchorSolver | None = None,
         cache_size: int = 200_000,
         layout: str = ANCHORED_LAYOUT,
+        patches: LinkPatches | None = None,
     ) -> None:
         if layout not in (ANCHORED_LAYOUT, SOLVED_LAYOUT):
             raise ValueError(f"layout: {layout!r} is not an anchored layout")
+        if patches is not None and layout != SOLVED_LAYOUT:
+            raise ValueError(f"patches: contact patches need the {SOLVED_LAYOUT} layout, not "
+                             f"{layout!r}")  # fmt: skip
         self.solver = solver or AnchorSolver()
         self.layout = layout
+        self.patches = patches
         self._frames: dict[bytes, np.ndarray] = {}
         self._rotations: dict[bytes, np.ndarray] = {}
         self._cache_size = cache_size
@@ -85,16 +116,60 @@ class AnchoredEncoding:
     def solves_rotation(self) -> bool:
         return self.layout == SOLVED_LAYOUT
 
-    def rotation_anchor(self, joints: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
-        """(N, 3, 3) rotations the solve puts the hand in for joints (N, 22) and contacts."""
+    def _patch_list(self, contacts: Sequence[Contacts], patches) -> list:
+        if self.patches is None:
+            if patches is not None:
+                raise ValueError("patches: this encoding has no contact patches")
+            return [None] * len(contacts)
+        if patches is None:
+            raise ValueError("patches: an encoding with contact patches needs each row's")
+        if len(patches) != len(contacts):
+            raise ValueError(f"patches: {len(patches)} lists for {len(contacts)} rows")
+        return [_anchor_patches(c, p) for c, p in zip(contacts, patches)]
+
+    def patch_labels(self, actions: np.ndarray, contacts: Sequence[Contacts]) -> list[list]:
+        """Each contact's patch on its link at the grasp's own pose: (N, 29) dexter29 grasps
+        and their contacts → per row, per contact, the patch nearest the point (None for a
+        contact without a point or a link without a surface)."""
+        if self.patches is None:
+            raise ValueError("patch_labels: this encoding has no contact patches")
+        a = np.atleast_2d(np.asarray(actions, np.float64))
+        R = quat_to_matrix(canonical_quat(a[:, 3:7])).reshape(-1, 3, 3)
+        frames = self._link_frames(np.ascontiguousarray(a[:, 7:]))
+        out = []
+        for r, cs in enumerate(contacts):
+            row = []
+            for link, xyz in cs:
+                if xyz is None or link not in CONTACT_LINKS:
+                    row.append(None)
+                    continue
+                li = CONTACT_LINKS.index(link)
+                T = frames[r, li]
+                u = R[r].T @ (np.asarray(xyz, np.float64) - a[r, :3])  # palm frame
+                local = T[:3, :3].T @ (u - T[:3, 3])
+                row.append(int(self.patches.label(li, local[None])[0]))
+            out.append(row)
+        return out
+
+    def rotation_anchor(
+        self, joints: np.ndarray, contacts: Sequence[Contacts], patches=None
+    ) -> np.ndarray:
+        """(N, 3, 3) rotations the solve puts the hand in for joints (N, 22) and contacts (and,
+        with contact patches, each contact's patch)."""
         joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
         anchors = [_anchors(c) for c in contacts]
-        keys = [_key(j, a) for j, a in zip(joints, anchors)]
+        plist = self._patch_list(contacts, patches)
+        keys = [_key(j, a, p) for j, a, p in zip(joints, anchors, plist)]
         missing = [i for i, k in enumerate(keys) if k not in self._rotations]
         if missing:
-            got = self.solver.rotation(
-                joints[missing], [anchors[i] for i in missing], self._link_frames(joints[missing])
-            )
+            frames = self._link_frames(joints[missing])
+            if self.patches is None:
+                got = self.solver.rotation(joints[missing], [anchors[i] for i in missing], frames)
+            else:
+                targets = self._targets([anchors[i] for i in missing], [plist[i] for i in missing])
+                got, _ = self.solver.fit_points(
+                    joints[missing], [anchors[i] for i in missing], targets, frames
+                )
             if len(self._rotations) + len(missing) > self._cache_size:
                 self._rotations.clear()
             for i, r in zip(missing, got):
@@ -112,23 +187,38 @@ class AnchoredEncoding:
                 self._frames[keys[i]] = f
         return np.stack([self._frames[k] for k in keys])
 
-    def anchor(self, quat: np.ndarray, joints: np.ndarray, contacts: Sequence[Contacts]):
-        """(N, 3) anchor positions for rotations (N, 4) and joints (N, 22)."""
+    def anchor(
+        self, quat: np.ndarray, joints: np.ndarray, contacts: Sequence[Contacts], patches=None
+    ):
+        """(N, 3) anchor positions for rotations (N, 4) and joints (N, 22) (with contact
+        patches: the point-to-point fit of the patches' centres onto the points)."""
         joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
         frames = self._link_frames(joints)
-        return self.solver.translation(quat, joints, [_anchors(c) for c in contacts], frames)
+        anchors = [_anchors(c) for c in contacts]
+        if self.patches is None:
+            return self.solver.translation(quat, joints, anchors, frames)
+        targets = self._targets(anchors, self._patch_list(contacts, patches))
+        return self.solver.fit_translation(quat, joints, anchors, targets, frames)
 
-    def encode(self, actions: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
-        """(N, 29) dexter29 grasps and their contacts → (N, 29) anchored29 vectors."""
+    def _targets(self, anchors: list, plist: list) -> list[list[np.ndarray]]:
+        """Each anchor's patch centre in its link's frame."""
+        return [list(self.patches.local([li for li, _ in a], p)) for a, p in zip(anchors, plist)]
+
+    def encode(self, actions: np.ndarray, contacts: Sequence[Contacts], patches=None) -> np.ndarray:
+        """(N, 29) dexter29 grasps and their contacts → (N, 29) anchored29 vectors. With
+        contact patches, ``patches`` (per row, per contact) default to the grasps' own
+        (:meth:`patch_labels`)."""
         a = np.atleast_2d(np.asarray(actions, np.float64))
         if a.shape[1] != POSE_DIM:
             raise ValueError(f"actions: expected shape (N, {POSE_DIM}), got {a.shape}")
         quat = canonical_quat(a[:, 3:7])
-        t0 = self.anchor(quat, a[:, 7:], contacts)
+        if self.patches is not None and patches is None:
+            patches = self.patch_labels(a, contacts)
+        t0 = self.anchor(quat, a[:, 7:], contacts, patches)
         R = quat_to_matrix(quat).reshape(-1, 3, 3)
         residual = np.einsum("nji,nj->ni", R, a[:, :3] - t0)  # palm frame
         if self.solves_rotation:
-            Ra = self.rotation_anchor(a[:, 7:], contacts)
+            Ra = self.rotation_anchor(a[:, 7:], contacts, patches)
             turn = matrix_to_quat(np.einsum("nji,njk->nik", Ra, R)).reshape(-1, 4)
             return np.concatenate([a[:, 7:], turn, residual], axis=1)
         return np.concatenate([quat, a[:, 7:], residual], axis=1)
@@ -143,8 +233,11 @@ class AnchoredEncoding:
             v[:, TURN] = [1.0, 0.0, 0.0, 0.0]
         return v
 
-    def decode(self, anchored: np.ndarray, contacts: Sequence[Contacts]) -> np.ndarray:
-        """(N, 29) anchored29 vectors and the contacts written with them → (N, 29) dexter29."""
+    def decode(
+        self, anchored: np.ndarray, contacts: Sequence[Contacts], patches=None
+    ) -> np.ndarray:
+        """(N, 29) anchored29 vectors and the contacts written with them (and, with contact
+        patches, their patches) → (N, 29) dexter29."""
         v = np.atleast_2d(np.asarray(anchored, np.float64))
         if v.shape[1] != POSE_DIM:
             raise ValueError(f"anchored actions: expected shape (N, {POSE_DIM}), got {v.shape}")
@@ -156,10 +249,10 @@ class AnchoredEncoding:
         quat[tiny] = [1.0, 0.0, 0.0, 0.0]
         quat = canonical_quat(quat)
         if self.solves_rotation:
-            Ra = self.rotation_anchor(joints, contacts)
+            Ra = self.rotation_anchor(joints, contacts, patches)
             R = np.einsum("nij,njk->nik", Ra, quat_to_matrix(quat).reshape(-1, 3, 3))
             quat = matrix_to_quat(R).reshape(-1, 4)
-        t0 = self.anchor(quat, joints, contacts)
+        t0 = self.anchor(quat, joints, contacts, patches)
         R = quat_to_matrix(quat).reshape(-1, 3, 3)
         t = t0 + np.einsum("nij,nj->ni", R, v[:, RESIDUAL])
         return np.concatenate([t, quat, joints], axis=1)

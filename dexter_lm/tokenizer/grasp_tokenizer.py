@@ -13,7 +13,10 @@ Sequence grammar (token strings come from :mod:`dexter_lm.tokenizer.spec`)::
   (``clip=False``), because contact steering must not silently move a requested contact;
   training data passes ``clip=True``;
 - a contact whose position is ``None`` is written as its link token alone (contact-position
-  dropout in training, link-only steering at generation).
+  dropout in training, link-only steering at generation);
+- with contact patches (``contact_patches`` K > 0; :mod:`dexter_lm.hand.patches`), every
+  contact with a position also writes ``<patch_k>`` (k < K) after it: where on its link it
+  sits.
 
 The statistics travel with the model (``grasp_tokenizer.json`` in the checkpoint folder).
 """
@@ -176,14 +179,21 @@ class DecodedGrasp:
     contacts: list[Contact] = field(default_factory=list)
     layout: str = ""
     has_contact_block: bool = True
+    patches: list[int | None] = field(default_factory=list)  # per contact, with patches only
 
 
 class GraspTokenizer:
     """Quantizes grasp actions and contact positions into the spec's bin tokens and back."""
 
-    def __init__(self, stats: NormalizationStats, spec: TokenizerSpec | None = None) -> None:
+    def __init__(
+        self, stats: NormalizationStats, spec: TokenizerSpec | None = None, contact_patches: int = 0
+    ) -> None:
         self.spec = spec if spec is not None else load_spec()
         self.stats = stats
+        if not 0 <= int(contact_patches) <= self.spec.n_patches:
+            raise ValueError(f"contact_patches: {contact_patches} is not in "
+                             f"0..{self.spec.n_patches} (the spec's patch tokens)")  # fmt: skip
+        self.contact_patches = int(contact_patches)
         self.layout = self.spec.layout(stats.layout)
         if stats.dim != self.layout.dim:
             raise ValueError(
@@ -193,6 +203,7 @@ class GraspTokenizer:
         self._link_of = {tok: link for tok, link in zip(s.link_tokens, s.links, strict=True)}
         self._pos_of = {tok: i for i, tok in enumerate(s.pos_tokens)}
         self._action_of = {tok: i for i, tok in enumerate(s.action_tokens)}
+        self._patch_of = {tok: i for i, tok in enumerate(s.patch_tokens[: self.contact_patches])}
         self._bin_re = re.compile(rf"^<({s.pos_prefix}|{s.action_prefix})_(-?\d+)>$")
         # Tokens allowed after <|action_end|>: the end of the assistant turn / padding.
         self._trailing = {s.im_end, s.endoftext, s.pad_token, s.eos_token}
@@ -206,6 +217,7 @@ class GraspTokenizer:
         contact_points: np.ndarray,
         layout: str,
         spec: TokenizerSpec | None = None,
+        contact_patches: int = 0,
     ) -> GraspTokenizer:
         """Statistics from a training set: ``actions`` (N, D) in ``layout``, contacts (M, 3)."""
         spec = spec if spec is not None else load_spec()
@@ -220,7 +232,7 @@ class GraspTokenizer:
         q01, q99 = _widen_degenerate(q01, q99, "actions")
         lo, hi = _widen_degenerate(points.min(axis=0), points.max(axis=0), "contact_points")
         stats = NormalizationStats(layout, q01, q99, lo, hi, len(actions), len(points))
-        return cls(stats, spec)
+        return cls(stats, spec, contact_patches)
 
     # -- batched numeric paths --------------------------------------------------------------
 
@@ -317,9 +329,14 @@ class GraspTokenizer:
         include_positions: bool = True,
         clip: bool = False,
         close: bool = True,
+        patches: Sequence[int | None] | None = None,
     ) -> list[str]:
-        """The contact block; ``close=False`` leaves it open (a steering prefix to continue)."""
+        """The contact block; ``close=False`` leaves it open (a steering prefix to continue).
+        ``patches``: each contact's patch, needed with contact patches for every contact whose
+        position is written."""
         s = self.spec
+        if patches is not None and len(patches) != len(contacts):
+            raise ValueError(f"patches: {len(patches)} for {len(contacts)} contacts")
         tokens = [s.contact_start]
         seen: set[str] = set()
         links: list[str] = []
@@ -353,6 +370,12 @@ class GraspTokenizer:
             tokens.append(s.link_tokens[s.links.index(link)])
             if i in bins:
                 tokens.extend(s.pos_tokens[int(b)] for b in bins[i])
+                if self.contact_patches:
+                    k = None if patches is None else patches[i]
+                    if k is None or not 0 <= int(k) < self.contact_patches:
+                        raise ValueError(f"contacts[{i}] ({link}): patch {k!r} is not in "
+                                         f"0..{self.contact_patches - 1}")  # fmt: skip
+                    tokens.append(s.patch_tokens[int(k)])
         if close:
             tokens.append(s.contact_end)
         return tokens
@@ -370,6 +393,7 @@ class GraspTokenizer:
         *,
         include_positions: bool = True,
         clip: bool = False,
+        patches: Sequence[int | None] | None = None,
     ) -> list[str]:
         """One grasp → token strings. ``contacts=None`` omits the contact block entirely.
 
@@ -380,7 +404,7 @@ class GraspTokenizer:
         if contacts is None:
             return action_tokens
         contact_tokens = self.encode_contacts(
-            contacts, include_positions=include_positions, clip=clip
+            contacts, include_positions=include_positions, clip=clip, patches=patches
         )
         return contact_tokens + action_tokens
 
@@ -398,6 +422,7 @@ class GraspTokenizer:
                 raise ValueError(f"tokens[{i}]: expected a token string, got {t!r}")
         i = 0
         contacts: list[Contact] = []
+        patches: list[int | None] = []
         pos_bins: list[list[int]] = []
         pos_owner: list[int] = []
         has_block = bool(toks) and toks[0] == s.contact_start
@@ -427,6 +452,16 @@ class GraspTokenizer:
                         i += 1
                     pos_owner.append(len(contacts))
                     pos_bins.append(xyz)
+                    if self.contact_patches:
+                        what = (f"<{s.patch_prefix}_*> (a patch below {self.contact_patches}) "
+                                f"after {t}'s position")  # fmt: skip
+                        k = self._expect(toks, i, what)
+                        if k not in self._patch_of:
+                            self._fail(toks, i, what)
+                        patches.append(self._patch_of[k])
+                        i += 1
+                elif self.contact_patches:
+                    patches.append(None)
                 contacts.append((link, None))
         start_what = s.action_start if has_block else f"{s.contact_start} or {s.action_start}"
         if self._expect(toks, i, start_what) != s.action_start:
@@ -459,7 +494,7 @@ class GraspTokenizer:
             xyz = self.bins_to_positions(np.asarray(pos_bins, dtype=np.int64))
             for owner, p in zip(pos_owner, xyz, strict=True):
                 contacts[owner] = (contacts[owner][0], p)
-        return DecodedGrasp(action, contacts, self.layout.name, has_block)
+        return DecodedGrasp(action, contacts, self.layout.name, has_block, patches)
 
     def _expect(self, toks: list[str], i: int, what: str) -> str:
         if i >= len(toks):
@@ -477,6 +512,7 @@ class GraspTokenizer:
             if not 0 <= int(m.group(2)) < n:
                 raise ValueError(f"tokens[{i}]: {t!r} is out of range (bins are 0..{n - 1})")
         known = t in self._link_of or t in self._pos_of or t in self._action_of
+        known = known or t in self._patch_of
         known = known or t in self.spec.special_tokens()
         reason = "" if known else " (not a spec token)"
         raise ValueError(f"tokens[{i}]: expected {what}, got {t!r}{reason}")
@@ -491,6 +527,7 @@ class GraspTokenizer:
             "layout_fields": list(self.layout.fields),
             "n_action_bins": self.spec.n_action_bins,
             "n_pos_bins": self.spec.n_pos_bins,
+            "contact_patches": self.contact_patches,
             "stats": self.stats.to_dict(),
         }
 
@@ -512,7 +549,8 @@ class GraspTokenizer:
                 )
         if "stats" not in data:
             raise ValueError("grasp tokenizer: missing field 'stats'")
-        tok = cls(NormalizationStats.from_dict(data["stats"]), spec)
+        tok = cls(NormalizationStats.from_dict(data["stats"]), spec,
+                  int(data.get("contact_patches", 0)))  # fmt: skip
         fields = data.get("layout_fields")
         if fields is not None and list(fields) != list(tok.layout.fields):
             raise ValueError(
@@ -539,5 +577,6 @@ class GraspTokenizer:
     def __repr__(self) -> str:
         return (
             f"GraspTokenizer(layout={self.layout.name!r}, dim={self.action_dim}, "
-            f"action_bins={self.spec.n_action_bins}, pos_bins={self.spec.n_pos_bins})"
+            f"action_bins={self.spec.n_action_bins}, pos_bins={self.spec.n_pos_bins}, "
+            f"contact_patches={self.contact_patches})"
         )

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-SUPPORTED_VERSIONS = (1, 2)
+SUPPORTED_VERSIONS = (1, 2, 3)
 SPEC_FILENAME = "spec.yaml"
 _TOKEN_RE = re.compile(r"^<[^<>\s]+>$")
 _PREFIX_RE = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -72,6 +72,9 @@ class TokenizerSpec:
     # spec versions whose checkpoints this spec reads (same tokens, counts and layouts, and
     # possibly more layouts)
     reads: tuple[int, ...] = ()
+    # contact patch tokens (version 3): "<patch_k>", k < n_patches; none in older specs
+    patch_prefix: str = "patch"
+    n_patches: int = 0
 
     # -- token lists ------------------------------------------------------------------------
 
@@ -99,8 +102,13 @@ class TokenizerSpec:
     def action_tokens(self) -> list[str]:
         return [f"<{self.action_prefix}_{i}>" for i in range(self.n_action_bins)]
 
+    @functools.cached_property
+    def patch_tokens(self) -> list[str]:
+        return [f"<{self.patch_prefix}_{i}>" for i in range(self.n_patches)]
+
     def special_tokens(self) -> list[str]:
-        """All spec tokens in a fixed order: chat, vision, delimiters, links, pos, action bins."""
+        """All spec tokens in a fixed order: chat, vision, delimiters, links, pos, action bins,
+        contact patches (last: a spec that adds them keeps every older token's place)."""
         return (
             self.chat_tokens
             + self.vision_tokens
@@ -108,6 +116,7 @@ class TokenizerSpec:
             + self.link_tokens
             + self.pos_tokens
             + self.action_tokens
+            + self.patch_tokens
         )
 
     # -- single tokens ----------------------------------------------------------------------
@@ -206,6 +215,15 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Tokenizer
             raise ValueError(
                 f"spec.layouts.{name}.decodes_to: {layout.decodes_to!r} is not a plain layout"
             )
+    patch_prefix, n_patches = "patch", 0
+    if "patches" in data:
+        pt = _get(data, "patches", "spec", Mapping)
+        patch_prefix = _get(pt, "prefix", "spec.patches", str)
+        n_patches = _get(pt, "count", "spec.patches", int)
+        if not _PREFIX_RE.match(patch_prefix):
+            raise ValueError(f"spec.patches.prefix: invalid prefix {patch_prefix!r}")
+        if n_patches < 1:
+            raise ValueError(f"spec.patches.count: {n_patches} (need >= 1)")
     reads = data.get("reads", [])
     if not isinstance(reads, list) or not all(isinstance(v, int) for v in reads):
         raise ValueError(f"spec.reads: expected a list of versions, got {reads!r}")
@@ -243,6 +261,8 @@ def spec_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Tokenizer
         user_template=template,
         source=source,
         reads=tuple(sorted({version, *reads})),
+        patch_prefix=patch_prefix,
+        n_patches=n_patches,
     )
     for key in ("pad_token", "eos_token"):
         if getattr(spec, key) not in spec.chat_tokens:

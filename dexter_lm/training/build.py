@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dexter_lm.grasp.taxonomy import grasp_type_phrase
+from dexter_lm.hand.patches import LinkPatches
 from dexter_lm.hand.templates import TEMPLATES
 from dexter_lm.modeling.configuration_dexter import DexterConfig
 from dexter_lm.modeling.modeling_dexter import DexterForGraspGeneration
@@ -35,7 +36,8 @@ def build_processor(
         if data_cfg.grasp_type_prompt > 0:  # the type sentences, so each is a few tokens
             texts += [build_prompt(grasp_type_phrase(t), spec) for t in TEMPLATES]
         tokenizer = train_text_tokenizer(texts, vocab_size=model_cfg.text_vocab_size, spec=spec)
-    grasp_tok = fit_statistics(model_cfg, data_cfg, records, objects, spec)
+    patches = LinkPatches.build(model_cfg.contact_patches) if model_cfg.contact_patches else None
+    grasp_tok = fit_statistics(model_cfg, data_cfg, records, objects, spec, patches=patches)
     return DexterProcessor(
         tokenizer,
         grasp_tok,
@@ -46,6 +48,7 @@ def build_processor(
         point_features="xyz_normal" if model_cfg.point_normals else "xyz",
         retrieval=build_index(records, objects) if model_cfg.retrieval else None,
         bin_features=model_cfg.numeric_bins,
+        patches=patches,
     )
 
 
@@ -72,6 +75,7 @@ def fit_statistics(
     objects: ObjectClouds,
     spec: TokenizerSpec,
     seed: int = 0,
+    patches: LinkPatches | None = None,
 ) -> GraspTokenizer:
     """The grasp tokenizer's statistics, fitted on the training split as training writes it:
     in the centred frame, turned as the augmentation turns it, and, for anchored tokens, with
@@ -103,7 +107,7 @@ def fit_statistics(
     return fit_grasp_tokenizer(
         np.stack(actions), np.stack(points), zero, np.zeros((len(points), 3)),
         model_cfg.action_layout if records.layout == "dexter29" else records.layout, spec,
-        anchored_contacts=rows,
+        anchored_contacts=rows, patches=patches,
     )  # fmt: skip
 
 

@@ -66,6 +66,9 @@ class ModelConfig:
     pointer_sigma: float = 0.003  # metres: the copy's spread around a point
     # the pointer also scores each point by its distances to the contacts written before it
     pointer_relative: bool = False
+    # contact patches (0: none): each contact also names which of this many regions of its
+    # link's surface touches, and the solved layout fits the palm pose point to point
+    contact_patches: int = 0
 
     def __post_init__(self) -> None:
         for name in (
@@ -110,6 +113,15 @@ class ModelConfig:
             self.action_layout,
             f"expected one of {ACTION_LAYOUTS}",
         )
+        _require(
+            isinstance(self.contact_patches, int) and self.contact_patches >= 0,
+            "model.contact_patches", self.contact_patches, "expected an int >= 0",
+        )  # fmt: skip
+        _require(
+            self.contact_patches == 0 or self.action_layout == "solved29",
+            "model.contact_patches", self.contact_patches,
+            "contact patches need model.action_layout: solved29",
+        )  # fmt: skip
         self.point_dims = [int(d) for d in self.point_dims]
         _require(
             bool(self.point_dims) and min(self.point_dims) >= 1,
