@@ -4,9 +4,11 @@
 # fp32 (bf16 autocast is slower than fp32 on most CPUs) and no gradient checkpointing.
 # What the model is asked to learn (docs/model.md): the solved layout (joints, then corrections
 # to the palm pose its contacts and joints solve to), ordinal HL-Gauss targets, every contact
-# position kept (the solves need the points), and the relative contact pointer (contact
+# position kept (the solves need the points), the relative contact pointer (contact
 # positions copied from the cloud's points, scored by their distances to the contacts written
-# before).
+# before), and contact patches (each contact also names which of 16 regions of its link
+# touches, so decoding fits the palm pose point to point instead of sliding the points over
+# the links).
 model:
   hidden_size: 256
   num_layers: 4
@@ -18,6 +20,7 @@ model:
   action_layout: solved29
   contact_pointer: true
   pointer_relative: true
+  contact_patches: 16
 data:
   position_dropout: 0.0
 optim:

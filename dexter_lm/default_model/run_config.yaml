@@ -23,6 +23,7 @@ model:
   contact_pointer: true
   pointer_sigma: 0.003
   pointer_relative: true
+  contact_patches: 16
 data:
   split: train
   with_contacts: true
