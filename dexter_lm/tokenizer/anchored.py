@@ -122,7 +122,7 @@ class AnchoredEncoding:
                 raise ValueError("patches: this encoding has no contact patches")
             return [None] * len(contacts)
         if patches is None:
-            raise ValueError("patches: an encoding with contact patches needs each row's")
+            raise ValueError("patches: an encoding with contact patches needs each row's patches")
         if len(patches) != len(contacts):
             raise ValueError(f"patches: {len(patches)} lists for {len(contacts)} rows")
         return [_anchor_patches(c, p) for c, p in zip(contacts, patches)]
