@@ -99,7 +99,7 @@ def steering_schedule(
         seen.add(link)
         schedule.append(ids.links[processor.spec.links.index(link)])
         if xyz is None:
-            schedule += [FREE] * (4 if ids.patches else 3)
+            schedule += [FREE] * ids.after_link
         else:
             lo, hi = gt.stats.contact_min, gt.stats.contact_max
             outside = (xyz < lo) | (xyz > hi)
@@ -242,7 +242,7 @@ def _sample(
     pointer = model.pointer
     prompt_memory = out.pointer_memory
     d = processor.grasp_tokenizer.action_dim
-    per_contact = 5 if processor.ids.patches else 4
+    per_contact = 1 + processor.ids.after_link
     limit = max_new_tokens or (3 + per_contact * len(processor.spec.links) + d + 3)
     top_p_warp = TopPLogitsWarper(top_p) if top_p < 1 else None
 

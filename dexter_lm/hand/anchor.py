@@ -289,20 +289,27 @@ class AnchorSolver:
         out[solve] = R[np.arange(m), best]
         return out
 
+    def _palm_points(self, frames: np.ndarray, links: np.ndarray, local: list) -> np.ndarray:
+        """(P, 3) link-frame points ``local`` of ``links`` in the palm frame, for one pose's
+        link frames (L, 4, 4)."""
+        Tl = frames[links]
+        loc = np.stack([np.asarray(x, np.float64) for x in local])
+        return np.einsum("pij,pj->pi", Tl[:, :3, :3], loc) + Tl[:, :3, 3]
+
     def fit_points(
         self,
         joints: np.ndarray,
         contacts: list[list[tuple[int, np.ndarray]]],
         targets: list[list[np.ndarray]],
         frames: np.ndarray | None = None,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Palm rotations (N, 3, 3) and positions (N, 3) that put given points of the links
-        onto the contacts, point to point: ``targets[r][k]`` (3,) is the point of contact k's
-        link, in that link's frame, that touches contact k's point (a contact patch's centre,
+    ) -> np.ndarray:
+        """Palm rotations (N, 3, 3) that put given points of the links onto the contacts,
+        point to point: ``targets[r][k]`` (3,) is the point of contact k's link, in that
+        link's frame, that touches contact k's point (a contact patch's centre,
         :mod:`dexter_lm.hand.patches`). Weighted Kabsch in closed form, with the same weak
         prior as :meth:`rotation` (the grasp middle at the frame's origin), so two contacts
         fix the turn about their line. A row with fewer than :data:`ROTATION_MIN_CONTACTS`
-        contacts gets the identity and the position that puts its middle at the origin."""
+        contacts gets the identity. The position for a rotation is :meth:`fit_translation`."""
         joints = np.atleast_2d(np.asarray(joints, np.float64))
         n = len(joints)
         if len(contacts) != n or len(targets) != n:
@@ -311,7 +318,6 @@ class AnchorSolver:
         frames = self.link_frames(joints) if frames is None else frames
         mid = self.middle(frames)  # (N, 3) palm frame
         R = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        t = -mid.copy()
         for r, (cs, ts) in enumerate(zip(contacts, targets, strict=True)):
             if len(cs) != len(ts):
                 raise ValueError(f"row {r}: {len(cs)} contacts but {len(ts)} target points")
@@ -319,9 +325,7 @@ class AnchorSolver:
                 continue
             links = np.array([li for li, _ in cs], dtype=np.int64)
             p = np.stack([np.asarray(x, np.float64) for _, x in cs])  # object side
-            loc = np.stack([np.asarray(x, np.float64) for x in ts])
-            Tl = frames[r, links]
-            a = np.einsum("pij,pj->pi", Tl[:, :3, :3], loc) + Tl[:, :3, 3]  # palm frame
+            a = self._palm_points(frames[r], links, ts)
             w = np.r_[np.ones(len(p)), CENTRE_PRIOR]
             P = np.vstack([p, np.zeros(3)])
             A = np.vstack([a, mid[r]])
@@ -332,8 +336,7 @@ class AnchorSolver:
             D = np.eye(3)
             D[2, 2] = np.sign(np.linalg.det(U @ Vt))
             R[r] = U @ D @ Vt
-            t[r] = cp - R[r] @ ca
-        return R, t
+        return R
 
     def fit_translation(
         self,
@@ -362,8 +365,6 @@ class AnchorSolver:
                 continue
             links = np.array([li for li, _ in contacts[r]], dtype=np.int64)
             p = np.stack([np.asarray(x, np.float64) for _, x in contacts[r]])
-            loc = np.stack([np.asarray(x, np.float64) for x in targets[r]])
-            Tl = frames[r, links]
-            a = np.einsum("pij,pj->pi", Tl[:, :3, :3], loc) + Tl[:, :3, 3]
+            a = self._palm_points(frames[r], links, targets[r])
             t[r] = p.mean(0) - R[r] @ a.mean(0)
         return t

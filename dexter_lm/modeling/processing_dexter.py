@@ -57,6 +57,12 @@ class GrammarIds:
     action_bins: tuple[int, ...]
     patches: tuple[int, ...] = ()  # the contact patch tokens a model writes (none: no patches)
 
+    @property
+    def after_link(self) -> int:
+        """How many tokens follow a contact's link token: its three position bins, and its
+        patch in a model with contact patches."""
+        return 4 if self.patches else 3
+
 
 def check_points(points: Any, name: str = "points") -> np.ndarray:
     """(P, 3) finite float array with P >= 1, else ValueError naming ``name``."""

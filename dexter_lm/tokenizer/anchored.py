@@ -167,7 +167,7 @@ class AnchoredEncoding:
                 got = self.solver.rotation(joints[missing], [anchors[i] for i in missing], frames)
             else:
                 targets = self._targets([anchors[i] for i in missing], [plist[i] for i in missing])
-                got, _ = self.solver.fit_points(
+                got = self.solver.fit_points(
                     joints[missing], [anchors[i] for i in missing], targets, frames
                 )
             if len(self._rotations) + len(missing) > self._cache_size:
