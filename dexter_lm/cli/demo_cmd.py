@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.grasp.constants import POSE_DIM, STEER_WITHIN
 
 DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw:
@@ -59,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--objects", type=int, default=len(DEMO_OBJECTS), help="how many (6)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--temperature", type=float, default=1.0, help="sampling temperature")
+    add_temperature_arguments(parser)
     parser.add_argument("--render", type=int, default=3, help="best and worst renders (3 each)")
     parser.add_argument(
         "--candidates",
@@ -118,8 +119,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--samples, --objects and --workers: must be >= 1")
     if args.model is not None and not args.model.exists():
         raise ValueError(f"--model: {str(args.model)!r} does not exist")
-    if not args.temperature >= 0:  # 0 is greedy decoding
-        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
+    temperature_options(args)  # checked before minutes of work
     if args.render < 0:
         raise ValueError(f"--render: must be >= 0, got {args.render}")
     if args.out.exists() and not args.out.is_dir():
@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
         for pi, (text, contacts) in enumerate(prompts):
             options = GenerationOptions(
                 num_samples=args.samples, candidates=C, refine=refiner is not None,
-                temperature=args.temperature, seed=args.seed + pi, keep_first=True,
+                **temperature_options(args), seed=args.seed + pi, keep_first=True,
             )  # fmt: skip
             res = None
             candidates = [[c] for c in _steer_contacts(points, rng)] if contacts == "point" else [

@@ -41,7 +41,7 @@ from dexter_lm.cli.headline import (
 )
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
-from dexter_lm.grasp.constants import STEER_WITHIN
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
@@ -158,6 +158,8 @@ def generate_for_rows(
     refiner: GraspRefiner | None = None,
     candidates: int = 1,
     cache: ObjectCache | None = None,
+    action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
 ) -> tuple[np.ndarray, list, dict]:
     """One grasp per row (its instruction, optionally its first ``steer_k`` contacts), through
     the generation pipeline (:func:`~dexter_lm.generation.pipeline.generate_grasps`).
@@ -178,6 +180,8 @@ def generate_for_rows(
             candidates=candidates if refiner is not None and clouds is None else 1,
             refine=refiner is not None,
             temperature=temperature,
+            action_temperature=action_temperature,
+            position_temperature=position_temperature,
             seed=seed + i,
         )
         pred = generate_grasps(model, processor, obj, r["instruction"], steer or None, options,
@@ -338,6 +342,8 @@ def run_results(
     temperature: float = 1.0,
     refine: bool = True,
     candidates: int = 4,
+    action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
     docs: Path | None = None,
     readme: Path | list[Path] | None = None,
     command: str | None = None,
@@ -353,7 +359,9 @@ def run_results(
     cache = ObjectCache(objects)
     steps = _planned_steps(splits, woer is not None, refine, candidates, dexgraspnet)
     bar = tqdm(total=steps, desc="results", unit="step")
-    gen = _ticking(functools.partial(generate_for_rows, cache=cache), bar)
+    numeric = {"action_temperature": action_temperature,
+               "position_temperature": position_temperature}  # fmt: skip
+    gen = _ticking(functools.partial(generate_for_rows, cache=cache, **numeric), bar)
     retrieve = _ticking(functools.partial(retrieval, cache=cache), bar)
     judge_step = _ticking(judge, bar)
     results: dict = {"methods": {}, "steering": {}, "robustness": {}, "dexgraspnet": {}}
@@ -489,12 +497,13 @@ def run_results(
         bar.set_postfix_str("dexgraspnet")
         results["dexgraspnet"] = _dexgraspnet_objects(
             model, processor, dexgraspnet, out, workers, seed, temperature=temperature,
-            refiner=refiner,
+            refiner=refiner, **numeric,
         )  # fmt: skip
         bar.update(1)
         tqdm.write(f"dexgraspnet: {results['dexgraspnet']}")
     bar.close()
     results["temperature"] = temperature
+    results.update(numeric)
     results["seconds"] = time.perf_counter() - t0
     atomic_write_text(out / "results.json", json.dumps(results, indent=1, default=float))
     atomic_write_text(out / "results.md", results_markdown(results))
@@ -547,6 +556,8 @@ def _dexgraspnet_objects(
     samples: int = 10,
     temperature: float = 1.0,
     refiner=None,
+    action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
 ) -> dict:
     """The real DexGraspNet objects, at their most common scale, as extra unseen objects:
     ``samples`` grasps each for "Pick up the …", raw and (with ``refiner``) refined."""
@@ -560,7 +571,12 @@ def _dexgraspnet_objects(
         points = np.asarray(cloud_from_mesh(oid, cat, path, scale, 10000, seed).points, np.float64)
         obj = GraspObject(points, pieces=load_convex_pieces(path, scale))
         options = GenerationOptions(
-            num_samples=samples, refine=refiner is not None, temperature=temperature, seed=seed
+            num_samples=samples,
+            refine=refiner is not None,
+            temperature=temperature,
+            seed=seed,
+            action_temperature=action_temperature,
+            position_temperature=position_temperature,
         )
         result = generate_grasps(model, processor, obj, f"Pick up the {cat}.", None, options,
                                  refiner)  # fmt: skip
@@ -777,6 +793,13 @@ Grasps of no or an unknown type are left out, and the table says how many.
 """
 
 
+def _temp(results: dict, name: str) -> str:
+    """A numeric token kind's temperature as recorded (runs before it was recorded sampled every
+    token at ``temperature``)."""
+    value = results.get(name, results.get("temperature"))
+    return str(results.get("temperature") if value is None else value)
+
+
 def results_page(results: dict) -> str:
     """The docs page of the results: what was run, then every table."""
     setup = results.get("setup", {})
@@ -792,7 +815,9 @@ def results_page(results: dict) -> str:
     if setup:
         lines += [
             f"Held-out rows: {setup.get('per_split')} per split (all of a split when it has "
-            f"fewer), one sample each at temperature {results.get('temperature')}; the "
+            f"fewer), one sample each at temperature {results.get('temperature')} (action "
+            f"bins {_temp(results, 'action_temperature')}, contact positions "
+            f"{_temp(results, 'position_temperature')}; 0 is greedy); the "
             f"`+ rank` rows keep the best of {setup.get('candidates')} refined samples by the "
             "Q1 of their settled contacts (no simulation). Force protocol for every row, "
             f"gravity for the first {setup.get('gravity_per_split')} of each split; seed "

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from dexter_lm.cli import checks
+from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 
 DESCRIPTION = """Generate grasps with a trained DextER model.
 
@@ -88,7 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--num-samples", type=int, default=8)
     parser.add_argument("--out", type=Path, required=True, help="output grasp table (.parquet)")
-    parser.add_argument("--temperature", type=float, default=1.0)
+    add_temperature_arguments(parser)
     parser.add_argument("--top-p", type=float, default=1.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--batch-size", type=int, default=32)
@@ -201,8 +202,7 @@ def check_arguments(args: argparse.Namespace) -> bool:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.threads < 0:
         raise ValueError(f"--threads: must be >= 0, got {args.threads}")
-    if not args.temperature >= 0:  # 0 is greedy decoding
-        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
+    temperature_options(args, constrained=not args.unconstrained)
     if not 0 < args.top_p <= 1:
         raise ValueError(f"--top-p: must be in (0, 1], got {args.top_p}")
     is_mesh = suffix in MESH_SUFFIXES
@@ -300,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
         num_samples=args.num_samples,
         candidates=args.candidates,
         refine=args.refine,
-        temperature=args.temperature,
+        **temperature_options(args, constrained=not args.unconstrained),
         top_p=args.top_p,
         seed=args.seed,
         batch_size=args.batch_size,

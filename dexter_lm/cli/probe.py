@@ -15,9 +15,10 @@ Per split (default seen_val and unseen_obj):
   writes set to none (no rotation correction, no position residual). That is the floor the
   solve alone reaches; a model whose teacher-forced errors sit at it has not learned the
   correction;
-- **sampled** (``rows`` rows, one sample each at temperature 1, the row's instruction): the
-  error of the sampled grasp to the nearest reference grasp of the same object, and the raw
-  force-protocol success of that one sample (no refinement), optionally also refined.
+- **sampled** (``rows`` rows, one sample each, the row's instruction; the links at temperature
+  1 and the numeric tokens at the generation defaults unless given): the error of the
+  sampled grasp to the nearest reference grasp of the same object, and the raw force-protocol
+  success of that one sample (no refinement), optionally also refined.
 
 The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
 same rows.
@@ -34,6 +35,7 @@ import torch
 from dexter_lm.dataset import load_grasp_dataset
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.rotation import rotation_angle_between
 from dexter_lm.grasp.table import GraspTable
@@ -171,8 +173,8 @@ def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, f
 
 def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
-    seed: int = 0, action_temperature: float | None = None,
-    position_temperature: float | None = None,
+    seed: int = 0, action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
 ) -> dict:  # fmt: skip
     """One sample per row: errors to the nearest reference grasp of its object; force success
     raw (and refined)."""
@@ -238,13 +240,15 @@ def run_probe(
     workers: int = 2,
     refine: bool = False,
     seed: int = 0,
-    action_temperature: float | None = None,
-    position_temperature: float | None = None,
+    action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
 ) -> dict:
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
     data, objects = load_grasp_dataset(data_dir)
-    result: dict = {"model": str(model_dir), "splits": {}}
+    result: dict = {"model": str(model_dir), "splits": {},
+                    "action_temperature": action_temperature,
+                    "position_temperature": position_temperature}  # fmt: skip
     for split in splits:
         if split not in data or len(data[split]) == 0:
             raise ValueError(f"--splits: {split!r} is not a non-empty split of {data_dir}")

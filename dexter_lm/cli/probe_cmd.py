@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
+
 DESCRIPTION = """Measure a model quickly on fixed rows of a dataset's splits (default seen_val and
 unseen_obj), so that every change to the model is measured the same way before a long run:
 
@@ -38,15 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
-    parser.add_argument(
-        "--action-temperature", type=float, default=None,
-        help="temperature of the action bins alone (default: that of the rest, 1; 0: greedy)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--position-temperature", type=float, default=None,
-        help="temperature of the contact position bins (and patches) alone (default: 1; "
-        "0: greedy)",
-    )  # fmt: skip
+    add_temperature_arguments(parser, general=False)
     parser.add_argument(
         "--compare", type=Path, nargs="+", default=None, metavar="PROBE_JSON",
         help="tabulate earlier probes side by side instead of probing",
@@ -92,8 +86,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_probe(
         args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
         workers=args.workers, refine=args.refine, seed=args.seed,
-        action_temperature=args.action_temperature,
-        position_temperature=args.position_temperature,
+        **temperature_options(args),
     )  # fmt: skip
     atomic_write_json(args.out / "probe.json", result)
     print(json.dumps(result, indent=1))

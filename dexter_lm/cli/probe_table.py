@@ -90,6 +90,14 @@ def _floor(tf: dict) -> str:
     return "–" if t is None or r is None else f"{t:.1f} / {r:.1f}"
 
 
+def _numeric(probe: dict) -> str:
+    """The numeric tokens' temperatures of the sampled rows where not 1 (probes that did not
+    record them sampled every token at 1)."""
+    t = (probe.get("action_temperature"), probe.get("position_temperature"))
+    t = tuple(1.0 if v is None else float(v) for v in t)
+    return "" if t == (1.0, 1.0) else f" (T {t[0]:g} / {t[1]:g})"
+
+
 def ablation_table(paths: list[Path]) -> str:
     """Markdown: one row per probe and split."""
     lines = [
@@ -103,7 +111,7 @@ def ablation_table(paths: list[Path]) -> str:
         for split, s in data["splits"].items():
             tf, sm = s["teacher_forced"], s["sampled"]
             ok = sm.get("success_raw")
-            raw = "–" if ok is None else f"{100 * ok:.0f} % of {sm['n']}"
+            raw = "–" if ok is None else f"{100 * ok:.0f} % of {sm['n']}{_numeric(data)}"
             lines.append(
                 f"| {Path(path).parent.name} | {what} | {steps or '?'} | {split} "
                 f"| {_mm(tf['palm_translation_mm_median'])} "

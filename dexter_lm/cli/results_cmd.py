@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from dexter_lm.cli.headline import check_headline_markers
+from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.parallel import add_backend_arguments, backend_from_args, use_backend
 
 DESCRIPTION = """Regenerate the results on a dataset built by the data engine: the model against
@@ -50,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
     add_backend_arguments(parser)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--temperature", type=float, default=1.0, help="sampling, all methods")
+    add_temperature_arguments(parser)
     parser.add_argument(
         "--no-refine", action="store_true", help="skip the refined rows (faster; raw model only)"
     )
@@ -75,8 +76,7 @@ def run(args: argparse.Namespace) -> int:
                  "candidates"):  # fmt: skip
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
-    if not args.temperature >= 0:  # 0 is greedy decoding
-        raise ValueError(f"--temperature: must be >= 0, got {args.temperature}")
+    temperature_options(args)  # checked before minutes of work
     if not (args.data / "grasps").is_dir():
         raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder (no grasps/ in it)")
     for option, path in (("--model", args.model), ("--woer", args.woer)):
@@ -112,7 +112,7 @@ def _run(args: argparse.Namespace, run_results) -> dict:
         dexgraspnet=args.dexgraspnet,
         workers=args.workers,
         seed=args.seed,
-        temperature=args.temperature,
+        **temperature_options(args),
         refine=not args.no_refine,
         candidates=args.candidates,
         docs=args.docs,

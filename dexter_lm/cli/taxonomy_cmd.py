@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.io.paths import check_output_dir
 
 DESCRIPTION = """Measure generation from parallel-gripper poses on a dataset's held-out rows.
@@ -50,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
     parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
     parser.add_argument("--seed", type=int, default=0)
+    add_temperature_arguments(parser)
     parser.add_argument(
         "--type-phrase",
         choices=("auto", "on", "off"),
@@ -129,6 +131,7 @@ def _rate(values) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     check_arguments(args)
+    temps = temperature_options(args)
     # the model, the simulator and the dataset only once the arguments are checked
     from tqdm.auto import tqdm
 
@@ -167,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     for k, (r, g, t) in enumerate(zip(rows, grippers, types)):
         bar.set_postfix_str(t)
         obj = cache(r["object_id"])
-        options = GenerationOptions(num_samples=1, refine=True, seed=args.seed + k)
+        options = GenerationOptions(num_samples=1, refine=True, seed=args.seed + k, **temps)
         for arm in arms:
             if arm == "unprompted":
                 res = generate_grasps(

@@ -3,7 +3,11 @@
 Every caller (``dexter generate``, ``dexter demo``, ``dexter results``, the Python API) goes
 through :func:`generate_grasps`, so the rules live here once:
 
-- the model samples ``num_samples × candidates`` grasps (steering contacts forced);
+- the model samples ``num_samples × candidates`` grasps (steering contacts forced): the links
+  at ``temperature`` and the numeric tokens (action bins, contact positions) at their own
+  temperatures, greedy by default; with ``candidates`` > 1 only the first of each group is
+  decoded so, and the others sample every token at ``temperature`` for the ranking to choose
+  among different poses;
 - with ``refine``, each is fitted to its contacts on the cloud and, when the object's convex
   pieces are known, settled on the exact geometry;
 - with ``candidates`` > 1 (refinement and pieces needed), the best of each group of
@@ -21,7 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from dexter_lm.generation.predict import GraspPrediction, parse_contacts, predict_grasps
+from dexter_lm.generation.predict import (
+    GraspPrediction,
+    concat_predictions,
+    parse_contacts,
+    predict_grasps,
+)
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.opposition import GripperPose, gripper_steering
 from dexter_lm.grasp.taxonomy import with_grasp_type
@@ -60,10 +70,10 @@ class GenerationOptions:
     num_samples: int = 8  # grasps returned
     candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
     refine: bool = True
-    temperature: float = 1.0
-    # the action bins' own temperature (None: temperature; 0: the most likely bin)
-    action_temperature: float | None = None
-    position_temperature: float | None = None  # the contact position bins' own
+    temperature: float = 1.0  # the link tokens (which links, how many) and any other token
+    # the action bins' own temperature (None: ``temperature``; 0: the most likely bin)
+    action_temperature: float | None = NUMERIC_TEMPERATURE
+    position_temperature: float | None = NUMERIC_TEMPERATURE  # the contact positions' own
     top_p: float = 1.0
     seed: int = 0  # sampling and refinement
     batch_size: int = 32
@@ -80,6 +90,11 @@ class GenerationOptions:
             raise ValueError(f"candidates: must be >= 1, got {self.candidates}")
         if self.candidates > 1 and not self.refine:
             raise ValueError("candidates: ranking scores refined grasps; turn refinement on")
+        numeric = (self.action_temperature, self.position_temperature)
+        if not self.constrained and any(t is not None for t in numeric):
+            raise ValueError("action_temperature / position_temperature: only constrained "
+                             "decoding knows which tokens are bins; set both to None with "
+                             "constrained=False")  # fmt: skip
 
 
 @dataclass
@@ -121,6 +136,22 @@ def retrieved_examples(
     return [processor.example_ids(*index.draw(k, rng, grasp_type)) for _ in range(n)]
 
 
+def _explored(model, processor, obj, instruction, o, examples, numeric, common):
+    """``num_samples`` groups of ``candidates`` samples for the ranking: the first of each group
+    at the numeric temperatures (the model's best pose for its contacts), the others with every
+    token at ``temperature``, so that the ranking chooses among different poses and not only
+    among different links."""
+    n, C = o.num_samples, o.candidates
+    ex = (None, None) if examples is None else (examples[:n], examples[n:])
+    best = predict_grasps(model, processor, obj.points, instruction, num_samples=n, seed=o.seed,
+                          examples=ex[0], **numeric, **common)  # fmt: skip
+    wide_seed = int(np.random.SeedSequence([o.seed, 1]).generate_state(1)[0])
+    wide = predict_grasps(model, processor, obj.points, instruction, num_samples=n * (C - 1),
+                          seed=wide_seed, examples=ex[1], **common)  # fmt: skip
+    order = [k for j in range(n) for k in [j] + list(range(n + j * (C - 1), n + (j + 1) * (C - 1)))]
+    return _take(concat_predictions([best, wide]), order)
+
+
 def generate_grasps(
     model: DexterForGraspGeneration,
     processor: DexterProcessor,
@@ -152,24 +183,19 @@ def generate_grasps(
                          "scores the settled contacts on the exact geometry")  # fmt: skip
     t0 = time.perf_counter()
     examples = retrieved_examples(processor, obj, o.num_samples * C, o.seed, grasp_type)
-    raw = predict_grasps(
-        model,
-        processor,
-        obj.points,
-        instruction,
-        contacts=steer or None,
-        num_samples=o.num_samples * C,
-        temperature=o.temperature,
-        top_p=o.top_p,
-        batch_size=o.batch_size,
-        constrained=o.constrained,
-        seed=o.seed,
-        num_threads=o.num_threads,
+    common = dict(
+        contacts=steer or None, temperature=o.temperature, top_p=o.top_p,
+        batch_size=o.batch_size, constrained=o.constrained, num_threads=o.num_threads,
         normals=obj.normals,
-        action_temperature=o.action_temperature,
-        position_temperature=o.position_temperature,
-        examples=examples,
-    )
+    )  # fmt: skip
+    numeric = {"action_temperature": o.action_temperature,
+               "position_temperature": o.position_temperature}  # fmt: skip
+    if C == 1 or all(v is None for v in numeric.values()):
+        raw = predict_grasps(model, processor, obj.points, instruction,
+                             num_samples=o.num_samples * C, seed=o.seed, examples=examples,
+                             **numeric, **common)  # fmt: skip
+    else:
+        raw = _explored(model, processor, obj, instruction, o, examples, numeric, common)
     seconds = {"sample": time.perf_counter() - t0}
     if not o.refine or len(raw.grasps) == 0:
         return GenerationResult(raw, raw, seconds=seconds)

@@ -172,7 +172,7 @@ def predict_grasps(
                     example=list(ex), **kwargs)
             for j, ex in enumerate(examples)
         ]  # fmt: skip
-        return _concat(parts)
+        return concat_predictions(parts)
 
 
 def _sample(
@@ -321,7 +321,7 @@ def _sample(
     return _decode(processor, all_ids, centre)
 
 
-def _concat(parts: list[GraspPrediction]) -> GraspPrediction:
+def concat_predictions(parts: list[GraspPrediction]) -> GraspPrediction:
     """Predictions of one object (same centre), one after another."""
     stats = {k: sum(p.stats[k] for p in parts) for k in ("sampled", "parsed", "failed_to_parse")}
     return GraspPrediction(

@@ -33,3 +33,9 @@ PENETRATION_CAP = 0.01
 # m: a steered link whose collision surface ends this close to its requested point counts as
 # placed (the steering figures "within 1 cm")
 STEER_WITHIN = 0.01
+
+# the default sampling temperature of a grasp's numeric tokens (the action bins, the contact
+# positions and patches): the link tokens are sampled for variety, and the numbers that realise
+# the chosen contacts are then decoded greedily, because a sampled bin or point is the most
+# likely only by chance and a palm a few bins off already penetrates the object or misses it
+NUMERIC_TEMPERATURE = 0.0

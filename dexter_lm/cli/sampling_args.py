@@ -1,0 +1,54 @@
+"""The sampling temperatures of every command that generates (generate, demo, results,
+taxonomy, probe): one set of flags, one set of defaults (those of
+:class:`~dexter_lm.generation.GenerationOptions`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
+
+
+def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = True) -> None:
+    """``--temperature`` (with ``general``), ``--action-temperature`` and
+    ``--position-temperature``."""
+    if general:
+        parser.add_argument(
+            "--temperature", type=float, default=1.0,
+            help="temperature of the link tokens (which links touch, how many) and of any "
+            "numeric token whose own temperature is not set (0: greedy; default 1)",
+        )  # fmt: skip
+    parser.add_argument(
+        "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,
+        help="temperature of the action bins (the joints and the palm pose); the default, "
+        f"{NUMERIC_TEMPERATURE:g}, decodes the most likely bin, so that variety comes from the "
+        "contacts while the pose that realises them is the model's best",
+    )  # fmt: skip
+    parser.add_argument(
+        "--position-temperature", type=float, default=NUMERIC_TEMPERATURE,
+        help="temperature of the contact positions (and contact patches), as for "
+        f"--action-temperature (default {NUMERIC_TEMPERATURE:g})",
+    )  # fmt: skip
+
+
+def temperature_options(args: argparse.Namespace, constrained: bool = True) -> dict:
+    """The validated temperatures as :class:`~dexter_lm.generation.GenerationOptions` fields.
+    Unconstrained decoding has no bins to tell apart: the numeric temperatures then follow
+    ``--temperature`` (or an error if they were set to something else)."""
+    out = {}
+    names = ["action_temperature", "position_temperature"]
+    if hasattr(args, "temperature"):
+        names.insert(0, "temperature")
+    for name in names:
+        value = getattr(args, name)
+        if not value >= 0:  # 0 is greedy decoding; NaN fails too
+            raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {value}")
+        out[name] = value
+    if not constrained:
+        for name in ("action_temperature", "position_temperature"):
+            if out[name] != NUMERIC_TEMPERATURE:
+                flag = "--" + name.replace("_", "-")
+                raise ValueError(f"{flag}: needs the grammar (it knows which tokens are "
+                                 "bins); drop it with --unconstrained")  # fmt: skip
+            out[name] = None
+    return out
