@@ -4,8 +4,8 @@
   scene once and keeps the few most recent ones;
 - every verdict is appended to ``DIR/results_<protocol>.jsonl`` as it arrives, so a killed run
   resumes where it stopped: grasps whose ``grasp_id`` is already there are skipped, unless
-  what was judged has changed (pose, stages, object, scale, protocol or derive rule, kept as
-  each record's ``input_key``): a changed grasp under an old id is judged again;
+  what was judged has changed (pose, stages, object, scale, protocol, derive rule or the metric
+  list, kept as each record's ``input_key``): a changed grasp under an old id is judged again;
 - verdicts do not depend on the number of workers: every grasp starts from a full reset of its
   scene, and nothing is shared between grasps;
 - a worker that dies (killed, out of memory, a crash in native code) or hangs past the
@@ -195,10 +195,18 @@ def load_results(out_dir: str | Path, protocol: str) -> dict[str, dict]:
     return done
 
 
-def input_key(item, config: ProtocolConfig, rule: DeriveRule, sim: SimOptions | None = None) -> str:
+def input_key(
+    item,
+    config: ProtocolConfig,
+    rule: DeriveRule,
+    sim: SimOptions | None = None,
+    metrics: tuple[str, ...] | None = None,
+) -> str:
     """A digest of everything a verdict depends on, so a resumed run can tell a grasp it has
-    judged from a changed one under the same id. The collision settings count only where they
-    differ from the exact geometry, so the digests of exact verdicts stay as they were."""
+    judged from a changed one under the same id, or one judged with other metrics. The
+    collision settings count only where they differ from the exact geometry, and the metrics
+    only where a list is given (None: every metric), so the digests of exact verdicts with
+    every metric stay as they were."""
     import hashlib
 
     h = hashlib.sha1()
@@ -210,6 +218,8 @@ def input_key(item, config: ProtocolConfig, rule: DeriveRule, sim: SimOptions | 
     collision = collision_settings(sim)
     if collision:
         h.update(repr(sorted(collision.items())).encode())
+    if metrics is not None:
+        h.update(("|metrics:" + ",".join(sorted(metrics))).encode())
     return h.hexdigest()[:16]
 
 
@@ -276,7 +286,7 @@ def evaluate_items(
     wanted = {it.grasp_id for it in items}
     if len(wanted) != len(items):
         raise ValueError("grasp_id: values must be unique within one evaluation")
-    keys = {it.grasp_id: input_key(it, config, rule, sim_options) for it in items}
+    keys = {it.grasp_id: input_key(it, config, rule, sim_options, metrics) for it in items}
     done = {k: v for k, v in done.items() if k in keys and v.get("input_key") == keys[k]}
     pending = [it for it in items if it.grasp_id not in done]
     sink = None

@@ -82,6 +82,18 @@ def test_rerun_judges_a_changed_grasp_under_an_old_id(cylinder_path, tmp_path):
     assert len(results_path(tmp_path, "force").read_text().splitlines()) == 3
 
 
+def test_rerun_with_other_metrics_judges_again(cylinder_path, tmp_path):
+    """A verdict stored without a metric is not reused for a run that asks for it."""
+    away = _items(cylinder_path)[1]
+    first = evaluate_items([away], metrics=("penetration",), out_dir=tmp_path, progress=False)
+    assert "contact_count" not in first[0]["metrics"]
+    second = evaluate_items([away], metrics=FAST, out_dir=tmp_path, progress=False)
+    assert "contact_count" in second[0]["metrics"]
+    assert second[0]["success"] == first[0]["success"]
+    again = evaluate_items([away], metrics=FAST, out_dir=tmp_path, progress=False)
+    assert again == second and len(results_path(tmp_path, "force").read_text().splitlines()) == 2
+
+
 def test_cli_writes_report_with_schema(cylinder_path, tmp_path, capsys):
     items = _items(cylinder_path)[1:]  # the cheap ones: away, inside (no NaN: tables refuse it)
     table = GraspTable(
