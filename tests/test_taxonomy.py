@@ -491,7 +491,7 @@ def test_taxonomy_agreement():
     }  # fmt: skip
 
 
-def test_taxonomy_summary_per_type():
+def test_taxonomy_summary_per_type(tmp_path):
     from dexter_lm.cli.taxonomy_cmd import _per_type, summary_markdown
 
     def arm(within, success, fidelity):
@@ -521,3 +521,26 @@ def test_taxonomy_summary_per_type():
     assert "| gripper | 50.0 % | 25.0 % | 100.0 % | 12.00 | 0.50 | 75.0 % | – | 0.90 |" in text
     assert "| Tripod | 2 | 50.0 % / 100.0 % | 100.0 % / 50.0 % |" in text
     assert "≤ 15° from the prompting gripper's closing axis" in text
+    # --docs: the command and the tables, between the page's markers; a page without them is
+    # refused before any work
+    import argparse
+
+    from dexter_lm.cli.headline import replace_marked_block
+    from dexter_lm.cli.taxonomy_cmd import DOCS_BEGIN, DOCS_END, check_arguments, docs_block
+
+    page = tmp_path / "taxonomy.md"
+    page.write_text(f"# T\n\n{DOCS_BEGIN}\nold\n{DOCS_END}\n\nafter\n")
+    replace_marked_block(page, DOCS_BEGIN, DOCS_END, docs_block(report, "dexter taxonomy --x"))
+    written = page.read_text()
+    assert "old" not in written and written.endswith(f"{DOCS_END}\n\nafter\n")
+    assert "    dexter taxonomy --x\n" in written and "| Tripod | 2 |" in written
+    assert "# Generation from gripper poses" not in written
+    (tmp_path / "data").mkdir()
+    bare = tmp_path / "bare.md"
+    bare.write_text("no markers\n")
+    args = argparse.Namespace(
+        data=tmp_path / "data", rows=1, workers=1, max_angle=15.0, max_centre=1.5, model=None,
+        out=tmp_path / "out", docs=bare,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="has no taxonomy markers"):
+        check_arguments(args)

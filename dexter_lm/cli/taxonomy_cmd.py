@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +41,7 @@ conversion's own deviation, `dexter convert`). Every arm is judged with
 the force protocol (`eval.api.evaluate_grasps`, --workers) with the type fidelity and
 naturalness metrics, the row's type as each grasp's. Writes --out/taxonomy.json,
 --out/summary.md (printed) and per arm a folder with its grasps (grasps.parquet) and their
-evaluation.
+evaluation; --docs also writes the command and its tables into a docs page's marked block.
 """
 
 
@@ -60,8 +62,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "trained with data.grasp_type_prompt > 0)",
     )
     parser.add_argument("--typed", action="store_true", help="add the typed arm (type only)")
+    parser.add_argument(
+        "--docs", type=Path, default=None,
+        help="also write the command and its tables between this file's taxonomy markers "
+        "(docs/taxonomy.md), so the page's figures are the command's",
+    )  # fmt: skip
     parser.add_argument("--max-angle", type=float, default=15.0, help="degrees (15)")
     parser.add_argument("--max-centre", type=float, default=1.5, help="cm (1.5)")
+
+
+DOCS_BEGIN = "<!-- dexter taxonomy: shipped model (written by `dexter taxonomy ... --docs`) -->"
+DOCS_END = "<!-- end of dexter taxonomy -->"
+
+
+def docs_block(report: dict, command: str) -> str:
+    """The command and its tables, for the marked block of a docs page."""
+    body = summary_markdown(report).split("\n", 2)[2]  # the summary without its title
+    return f"    {command}\n\n{body}"
 
 
 def check_arguments(args: argparse.Namespace) -> None:
@@ -79,6 +96,13 @@ def check_arguments(args: argparse.Namespace) -> None:
     check_output_dir(
         args.out, "--out", {"--data": args.data}, writes=("taxonomy.json", "summary.md")
     )
+    if args.docs is not None:
+        if not args.docs.is_file():
+            raise ValueError(f"--docs: {str(args.docs)!r} not found")
+        text = args.docs.read_text(encoding="utf-8")
+        if DOCS_BEGIN not in text or DOCS_END not in text:
+            raise ValueError(f"--docs: {str(args.docs)!r} has no taxonomy markers "
+                             f"({DOCS_BEGIN!r} … {DOCS_END!r})")  # fmt: skip
 
 
 def _table(rows, objects, qpos, grasp_types, source: str):
@@ -252,6 +276,12 @@ def run(args: argparse.Namespace) -> int:
     text = summary_markdown(report)
     atomic_write_text(args.out / "summary.md", text)
     print(text)
+    if args.docs is not None:
+        from dexter_lm.cli.headline import replace_marked_block
+
+        command = "dexter " + shlex.join(sys.argv[1:])
+        replace_marked_block(args.docs, DOCS_BEGIN, DOCS_END, docs_block(report, command))
+        print(f"wrote the tables into {args.docs}")
     print(json.dumps({"out": str(args.out), "rows": len(rows)}))
     return 0
 
