@@ -68,8 +68,6 @@ class ObjectRecord:
         }
 
 
-
-
 def _mesh_obj_text(mesh: trimesh.Trimesh, face_parts: np.ndarray | None, names: list[str]) -> str:
     lines = [f"v {x:.10g} {y:.10g} {z:.10g}" for x, y, z in mesh.vertices]
     faces = np.asarray(mesh.faces) + 1
