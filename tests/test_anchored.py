@@ -302,3 +302,43 @@ def test_patch_solve_recovers_the_pose_where_points_alone_leave_a_turn(solver, h
     wrong = [row[:-1] + [None] for row in labels]
     with pytest.raises(ValueError, match="has a point but no patch"):
         enc.decode(v, contacts, wrong)
+
+
+def test_patch_fit_gives_way_to_a_contact_the_others_disagree_with(solver, hand, patches):
+    """One of six contacts spread over the hand written 3 cm off its patch (as a sampled
+    answer may be): the reweighted fit keeps the hand near the five that agree, where least
+    squares shifts and turns the whole hand towards the stray one."""
+    import dexter_lm.hand.anchor as anchor
+
+    q = _poses(8, 41, hand)
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    spread = ["rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal", "rh_palm"]
+    contacts, labels = _patch_contacts(q, solver, patches, spread, 42)
+    rng = np.random.default_rng(43)
+    for row in contacts:
+        link, p = row[0]
+        d = rng.normal(size=3)
+        row[0] = (link, p + 0.03 * d / np.linalg.norm(d))
+    anchors = [[(CONTACT_LINKS.index(lk), p) for lk, p in row] for row in contacts]
+    targets = [list(patches.local([li for li, _ in a], lab)) for a, lab in zip(anchors, labels)]
+    frames = solver.link_frames(q[:, 7:])
+
+    def errors(fit_rounds: int):
+        anchor.FIT_ROUNDS = fit_rounds
+        try:
+            R = solver.fit_points(q[:, 7:], anchors, targets, frames)
+            t = solver.fit_translation(q[:, 3:7], q[:, 7:], anchors, targets, frames)
+        finally:
+            anchor.FIT_ROUNDS = rounds
+        Rq = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+        cos = (np.einsum("nij,nij->n", R, Rq) - 1) / 2
+        return np.degrees(np.arccos(np.clip(cos, -1, 1))), np.linalg.norm(t - q[:, :3], axis=1)
+
+    rounds = anchor.FIT_ROUNDS
+    angle, shift = errors(rounds)
+    plain_angle, plain_shift = errors(0)  # no reweighting: plain least squares
+    # the stray contact keeps a small weight (Cauchy, not a cut), so a little of its pull stays
+    assert np.median(shift) < 1e-3 and np.median(angle) < 3.0, (shift, angle)
+    assert np.median(plain_shift) > 2 * np.median(shift), (plain_shift, shift)
+    assert np.median(plain_angle) > 2 * np.median(angle), (plain_angle, angle)

@@ -43,6 +43,13 @@ ROTATION_ROUNDS = 20
 CENTRE_PRIOR = 0.05
 ROTATION_MIN_CONTACTS = 2
 DAMPING = 0.05  # of the normal equations: directions no normal constrains stay put
+# the point-to-point patch fit (:meth:`AnchorSolver.fit_points`): iteratively reweighted, each
+# contact weighted 1 / (1 + (gap / FIT_SCALE)^2) by its gap after the previous round (Cauchy),
+# so that a contact the rest do not agree with (a sampled model's answers carry some) pulls the
+# hand less than the ones that do, instead of the least-squares compromise that pushes every
+# link off its point; a grasp whose contacts agree keeps weights near 1 and its exact fit
+FIT_SCALE = 0.01  # m
+FIT_ROUNDS = 8
 MAX_STEP = 0.01  # m per round: a poorly constrained direction must not run away
 
 
@@ -308,7 +315,8 @@ class AnchorSolver:
         link's frame, that touches contact k's point (a contact patch's centre,
         :mod:`dexter_lm.hand.patches`). Weighted Kabsch in closed form, with the same weak
         prior as :meth:`rotation` (the grasp middle at the frame's origin), so two contacts
-        fix the turn about their line. A row with fewer than :data:`ROTATION_MIN_CONTACTS`
+        fix the turn about their line, reweighted :data:`FIT_ROUNDS` times by each contact's
+        gap (:data:`FIT_SCALE`). A row with fewer than :data:`ROTATION_MIN_CONTACTS`
         contacts gets the identity. The position for a rotation is :meth:`fit_translation`."""
         joints = np.atleast_2d(np.asarray(joints, np.float64))
         n = len(joints)
@@ -326,16 +334,13 @@ class AnchorSolver:
             links = np.array([li for li, _ in cs], dtype=np.int64)
             p = np.stack([np.asarray(x, np.float64) for _, x in cs])  # object side
             a = self._palm_points(frames[r], links, ts)
-            w = np.r_[np.ones(len(p)), CENTRE_PRIOR]
             P = np.vstack([p, np.zeros(3)])
             A = np.vstack([a, mid[r]])
-            cp = (w[:, None] * P).sum(0) / w.sum()
-            ca = (w[:, None] * A).sum(0) / w.sum()
-            H = ((P - cp) * w[:, None]).T @ (A - ca)
-            U, _, Vt = np.linalg.svd(H)
-            D = np.eye(3)
-            D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-            R[r] = U @ D @ Vt
+            w = np.ones(len(p))
+            for _ in range(FIT_ROUNDS):
+                Rr, t = _kabsch(P, A, np.r_[w, CENTRE_PRIOR])
+                w = _cauchy(np.linalg.norm(a @ Rr.T + t - p, axis=1))
+            R[r] = _kabsch(P, A, np.r_[w, CENTRE_PRIOR])[0]
         return R
 
     def fit_translation(
@@ -348,9 +353,9 @@ class AnchorSolver:
     ) -> np.ndarray:
         """Palm positions (N, 3) for rotations ``quat`` (N, 4) that put the links' given
         points (``targets``, as in :meth:`fit_points`) onto the contacts, point to point (the
-        mean offset). A row with fewer than :data:`ROTATION_MIN_CONTACTS` contacts gets
-        :meth:`translation`'s answer (one point onto its link's surface, or none: the middle
-        at the origin)."""
+        mean offset, reweighted as :meth:`fit_points` reweights). A row with fewer than
+        :data:`ROTATION_MIN_CONTACTS` contacts gets :meth:`translation`'s answer (one point
+        onto its link's surface, or none: the middle at the origin)."""
         quat = np.atleast_2d(np.asarray(quat, np.float64))
         n = len(quat)
         frames = self.link_frames(joints) if frames is None else frames
@@ -365,6 +370,27 @@ class AnchorSolver:
                 continue
             links = np.array([li for li, _ in contacts[r]], dtype=np.int64)
             p = np.stack([np.asarray(x, np.float64) for _, x in contacts[r]])
-            a = self._palm_points(frames[r], links, targets[r])
-            t[r] = p.mean(0) - R[r] @ a.mean(0)
+            gap = p - self._palm_points(frames[r], links, targets[r]) @ R[r].T
+            w = np.ones(len(p))
+            for _ in range(FIT_ROUNDS):
+                t[r] = (w[:, None] * gap).sum(0) / w.sum()
+                w = _cauchy(np.linalg.norm(gap - t[r], axis=1))
+            t[r] = (w[:, None] * gap).sum(0) / w.sum()
         return t
+
+
+def _kabsch(P: np.ndarray, A: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation R and shift t minimising sum w |R A + t - P|^2 (rows of points)."""
+    cp = (w[:, None] * P).sum(0) / w.sum()
+    ca = (w[:, None] * A).sum(0) / w.sum()
+    H = ((P - cp) * w[:, None]).T @ (A - ca)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
+    R = U @ D @ Vt
+    return R, cp - R @ ca
+
+
+def _cauchy(gap: np.ndarray) -> np.ndarray:
+    """Each contact's weight for its gap (m): 1 at none, 1/2 at :data:`FIT_SCALE`."""
+    return 1.0 / (1.0 + (gap / FIT_SCALE) ** 2)

@@ -28,8 +28,9 @@ solves its pose from predicted hand-object distances.
 
 With contact patches (:mod:`dexter_lm.hand.patches`), each contact also names where on its
 link it sits, and ``R_anchor`` and ``t_anchor`` put those patches' centres onto the contact
-points (a closed-form point-to-point fit, :meth:`AnchorSolver.fit_points` and
-:meth:`~AnchorSolver.fit_translation`), where the points alone leave the hand free to slide.
+points (a point-to-point fit, reweighted so that a contact the others disagree with pulls
+less, :meth:`AnchorSolver.fit_points` and :meth:`~AnchorSolver.fit_translation`), where the
+points alone leave the hand free to slide.
 The patches of a training grasp are read off its own pose
 (:meth:`AnchoredEncoding.patch_labels`); a model writes them as tokens after each contact.
 
