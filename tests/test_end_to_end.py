@@ -38,8 +38,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 # what the seeded tiny run yields (configs/data_tiny.yaml, configs/tiny.yaml, seed 0)
 SYNTH_VALIDATED = 7
 # method → force-protocol success of the demo's 8 grasps: a model trained for six steps places
-# no grasp that holds by itself; refined, one of its (numerically greedy) grasps holds
-DEMO_SUCCESS = {"model": 0.0, "model + refine": 0.125, "model + refine + rank": 0.125}
+# no grasp that holds, refined or not
+DEMO_SUCCESS = {"model": 0.0, "model + refine": 0.0, "model + refine + rank": 0.0}
 RESULTS_METHODS = {
     "model", "model + refine", "model + refine + rank", "w/o ER", "w/o ER + refine",
     "w/o ER + refine + rank", "retrieval", "retrieval + rank", "retrieval + refine",

@@ -259,25 +259,28 @@ def test_contact_patches_travel_with_the_processor(patched, tmp_path):
         DexterProcessor.from_pretrained(tmp_path / "proc")
 
 
-def test_the_pipeline_samples_links_and_decodes_the_numbers_greedily(tiny, cloud):
-    """GenerationOptions' defaults: the links at ``temperature``, the action bins and contact
-    positions at their own temperature, greedy by default; unconstrained decoding refuses them."""
+def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
+    """GenerationOptions' defaults sample every token alike; given their own temperatures, the
+    action bins and contact positions are decoded at them (0: greedy) while the links still
+    vary; unconstrained decoding refuses them."""
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 
     model, processor = tiny
     kw = dict(num_samples=6, seed=3)
-    pipeline = generate_grasps(
-        model, processor, GraspObject(cloud), "grip", None, GenerationOptions(refine=False, **kw)
-    ).raw
-    greedy = predict_grasps(model, processor, cloud, "grip", action_temperature=0,
-                            position_temperature=0, **kw)  # fmt: skip
+    obj = GraspObject(cloud)
+    default = generate_grasps(model, processor, obj, "grip", None,
+                              GenerationOptions(refine=False, **kw)).raw  # fmt: skip
     plain = predict_grasps(model, processor, cloud, "grip", **kw)
-    assert pipeline.token_ids == greedy.token_ids
-    assert pipeline.token_ids != plain.token_ids  # every token at temperature 1 differs
+    assert default.token_ids == plain.token_ids
+    numeric = dict(action_temperature=0.0, position_temperature=0.0)
+    pipeline = generate_grasps(model, processor, obj, "grip", None,
+                               GenerationOptions(refine=False, **numeric, **kw)).raw  # fmt: skip
+    greedy = predict_grasps(model, processor, cloud, "grip", **numeric, **kw)
+    assert pipeline.token_ids == greedy.token_ids != plain.token_ids
     assert len({tuple(t) for t in pipeline.token_ids}) > 1  # the links still vary
     with pytest.raises(ValueError, match="constrained=False"):
-        GenerationOptions(constrained=False)
-    GenerationOptions(constrained=False, action_temperature=None, position_temperature=None)
+        GenerationOptions(constrained=False, action_temperature=0.0)
+    GenerationOptions(constrained=False)
 
 
 def test_temperature_flags_are_checked_and_follow_the_grammar():
@@ -288,20 +291,21 @@ def test_temperature_flags_are_checked_and_follow_the_grammar():
     parser = argparse.ArgumentParser()
     add_temperature_arguments(parser)
     got = temperature_options(parser.parse_args([]))
-    assert got == {"temperature": 1.0, "action_temperature": 0.0, "position_temperature": 0.0}
-    got = temperature_options(parser.parse_args(["--action-temperature", "0.5"]))
-    assert got["action_temperature"] == 0.5
-    plain = temperature_options(parser.parse_args([]), constrained=False)
-    assert plain["action_temperature"] is None and plain["position_temperature"] is None
+    assert got == {"temperature": 1.0, "action_temperature": None, "position_temperature": None}
+    got = temperature_options(parser.parse_args(["--action-temperature", "0"]))
+    assert got["action_temperature"] == 0.0 and got["position_temperature"] is None
+    assert temperature_options(parser.parse_args([]), constrained=False) == {
+        "temperature": 1.0, "action_temperature": None, "position_temperature": None}  # fmt: skip
     with pytest.raises(ValueError, match="--position-temperature: must be >= 0"):
         temperature_options(parser.parse_args(["--position-temperature", "-1"]))
     with pytest.raises(ValueError, match="--action-temperature: needs the grammar"):
-        temperature_options(parser.parse_args(["--action-temperature", "1"]), constrained=False)
+        temperature_options(parser.parse_args(["--action-temperature", "0"]), constrained=False)
 
 
 def test_ranked_groups_lead_with_the_greedy_pose_and_explore_the_rest(tiny, cloud):
-    """With candidates > 1, the first of each group is the numerically greedy sample a
-    one-sample run returns; the others sample every token, so the ranking sees other poses."""
+    """With candidates > 1 and greedy numeric tokens, the first of each group is the greedy
+    sample a one-sample run returns; the others sample every token, so the ranking sees other
+    poses."""
     import trimesh
 
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
@@ -311,7 +315,8 @@ def test_ranked_groups_lead_with_the_greedy_pose_and_explore_the_rest(tiny, clou
     box = trimesh.creation.box(extents=hi - lo)
     box.apply_translation((lo + hi) / 2)
     obj = GraspObject(cloud, pieces=[(np.asarray(box.vertices), np.asarray(box.faces))])
-    opts = GenerationOptions(num_samples=2, candidates=2, seed=5, keep_first=True)
+    opts = GenerationOptions(num_samples=2, candidates=2, seed=5, keep_first=True,
+                             action_temperature=0.0, position_temperature=0.0)  # fmt: skip
     res = generate_grasps(model, processor, obj, "grip", None, opts)
     greedy = predict_grasps(model, processor, cloud, "grip", num_samples=2, seed=5,
                             action_temperature=0, position_temperature=0)  # fmt: skip

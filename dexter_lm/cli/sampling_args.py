@@ -20,35 +20,30 @@ def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = T
         )  # fmt: skip
     parser.add_argument(
         "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,
-        help="temperature of the action bins (the joints and the palm pose); the default, "
-        f"{NUMERIC_TEMPERATURE:g}, decodes the most likely bin, so that variety comes from the "
-        "contacts while the pose that realises them is the model's best",
+        help="temperature of the action bins alone (the joints and the palm pose; 0: the most "
+        "likely bin, a more precise raw pose for the contacts written; default: --temperature)",
     )  # fmt: skip
     parser.add_argument(
         "--position-temperature", type=float, default=NUMERIC_TEMPERATURE,
-        help="temperature of the contact positions (and contact patches), as for "
-        f"--action-temperature (default {NUMERIC_TEMPERATURE:g})",
+        help="temperature of the contact positions (and contact patches) alone, as for "
+        "--action-temperature (default: --temperature)",
     )  # fmt: skip
 
 
 def temperature_options(args: argparse.Namespace, constrained: bool = True) -> dict:
     """The validated temperatures as :class:`~dexter_lm.generation.GenerationOptions` fields.
-    Unconstrained decoding has no bins to tell apart: the numeric temperatures then follow
-    ``--temperature`` (or an error if they were set to something else)."""
+    Unconstrained decoding has no bins to tell apart, so it refuses the numeric ones."""
     out = {}
     names = ["action_temperature", "position_temperature"]
     if hasattr(args, "temperature"):
         names.insert(0, "temperature")
     for name in names:
         value = getattr(args, name)
-        if not value >= 0:  # 0 is greedy decoding; NaN fails too
-            raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {value}")
+        flag = "--" + name.replace("_", "-")
+        if value is not None and not value >= 0:  # 0 is greedy decoding; NaN fails too
+            raise ValueError(f"{flag}: must be >= 0, got {value}")
+        if value is not None and name != "temperature" and not constrained:
+            raise ValueError(f"{flag}: needs the grammar (it knows which tokens are bins); "
+                             "drop it with --unconstrained")  # fmt: skip
         out[name] = value
-    if not constrained:
-        for name in ("action_temperature", "position_temperature"):
-            if out[name] != NUMERIC_TEMPERATURE:
-                flag = "--" + name.replace("_", "-")
-                raise ValueError(f"{flag}: needs the grammar (it knows which tokens are "
-                                 "bins); drop it with --unconstrained")  # fmt: skip
-            out[name] = None
     return out

@@ -3,11 +3,11 @@
 Every caller (``dexter generate``, ``dexter demo``, ``dexter results``, the Python API) goes
 through :func:`generate_grasps`, so the rules live here once:
 
-- the model samples ``num_samples × candidates`` grasps (steering contacts forced): the links
-  at ``temperature`` and the numeric tokens (action bins, contact positions) at their own
-  temperatures, greedy by default; with ``candidates`` > 1 only the first of each group is
-  decoded so, and the others sample every token at ``temperature`` for the ranking to choose
-  among different poses;
+- the model samples ``num_samples × candidates`` grasps (steering contacts forced), every
+  token at ``temperature`` unless the numeric tokens (action bins, contact positions) are
+  given their own temperatures; then, with ``candidates`` > 1, only the first of each group
+  is decoded so, and the others sample every token at ``temperature``, for the ranking to
+  choose among different poses;
 - with ``refine``, each is fitted to its contacts on the cloud and, when the object's convex
   pieces are known, settled on the exact geometry;
 - with ``candidates`` > 1 (refinement and pieces needed), the best of each group of
@@ -70,7 +70,7 @@ class GenerationOptions:
     num_samples: int = 8  # grasps returned
     candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
     refine: bool = True
-    temperature: float = 1.0  # the link tokens (which links, how many) and any other token
+    temperature: float = 1.0  # every token whose kind has no temperature of its own
     # the action bins' own temperature (None: ``temperature``; 0: the most likely bin)
     action_temperature: float | None = NUMERIC_TEMPERATURE
     position_temperature: float | None = NUMERIC_TEMPERATURE  # the contact positions' own
@@ -138,9 +138,9 @@ def retrieved_examples(
 
 def _explored(model, processor, obj, instruction, o, examples, numeric, common):
     """``num_samples`` groups of ``candidates`` samples for the ranking: the first of each group
-    at the numeric temperatures (the model's best pose for its contacts), the others with every
-    token at ``temperature``, so that the ranking chooses among different poses and not only
-    among different links."""
+    at the numeric temperatures (greedy: the model's best pose for its contacts), the others
+    with every token at ``temperature``, so that the ranking chooses among different poses and
+    not only among different links."""
     n, C = o.num_samples, o.candidates
     ex = (None, None) if examples is None else (examples[:n], examples[n:])
     best = predict_grasps(model, processor, obj.points, instruction, num_samples=n, seed=o.seed,

@@ -35,7 +35,8 @@ PENETRATION_CAP = 0.01
 STEER_WITHIN = 0.01
 
 # the default sampling temperature of a grasp's numeric tokens (the action bins, the contact
-# positions and patches): the link tokens are sampled for variety, and the numbers that realise
-# the chosen contacts are then decoded greedily, because a sampled bin or point is the most
-# likely only by chance and a palm a few bins off already penetrates the object or misses it
-NUMERIC_TEMPERATURE = 0.0
+# positions and patches); None: the temperature of every other token. Decoding them greedily
+# (0) makes a raw sample a little more precise, but refinement then holds fewer grasps on
+# seen_val rows (docs/model.md, Generation), and refinement is the default path, so by default
+# they are sampled like the rest
+NUMERIC_TEMPERATURE: float | None = None
