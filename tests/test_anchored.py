@@ -342,3 +342,49 @@ def test_patch_fit_gives_way_to_a_contact_the_others_disagree_with(solver, hand,
     assert np.median(shift) < 1e-3 and np.median(angle) < 3.0, (shift, angle)
     assert np.median(plain_shift) > 2 * np.median(shift), (plain_shift, shift)
     assert np.median(plain_angle) > 2 * np.median(angle), (plain_angle, angle)
+
+
+def test_a_pinned_contact_keeps_its_pull_in_the_patch_fit(solver, hand, patches):
+    """A steering contact the user gave, 3 cm off where the model's other contacts put the
+    hand: pinned, the fit brings its link's patch onto it; unpinned, it gives way to the
+    others. Through AnchoredEncoding the pins change only the pinned
+    rows' decoding, and the cache keeps the two apart."""
+    q = _poses(8, 51, hand)
+    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
+    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
+    spread = ["rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_palm"]
+    contacts, labels = _patch_contacts(q, solver, patches, spread, 52)
+    rng = np.random.default_rng(53)
+    for row in contacts:
+        link, p = row[0]
+        d = rng.normal(size=3)
+        row[0] = (link, p + 0.03 * d / np.linalg.norm(d))
+    anchors = [[(CONTACT_LINKS.index(lk), p) for lk, p in row] for row in contacts]
+    targets = [list(patches.local([li for li, _ in a], lab)) for a, lab in zip(anchors, labels)]
+    frames = solver.link_frames(q[:, 7:])
+
+    def stray_gap(fixed):
+        R = solver.fit_points(q[:, 7:], anchors, targets, frames, fixed)
+        quat = matrix_to_quat(R).reshape(-1, 4)
+        t = solver.fit_translation(quat, q[:, 7:], anchors, targets, frames, fixed)
+        gaps = []
+        for r, (a, ts) in enumerate(zip(anchors, targets)):
+            point = solver._palm_points(frames[r], np.array([a[0][0]]), [ts[0]])[0]
+            gaps.append(np.linalg.norm(R[r] @ point + t[r] - a[0][1]))
+        return np.asarray(gaps)
+
+    free = stray_gap(None)
+    pinned = stray_gap([np.r_[True, np.zeros(len(a) - 1, bool)] for a in anchors])
+    assert np.median(free) > 0.02, free  # the others win: it stays about its 3 cm off
+    assert pinned.max() < 1e-3, pinned  # met, to the pin's weight against the others
+    with pytest.raises(ValueError, match="marks 1 contacts"):
+        solver.fit_points(q[:, 7:], anchors, targets, frames, [np.ones(1, bool)] * len(q))
+
+    enc = AnchoredEncoding(solver, layout="solved29", patches=patches)
+    v = enc.without_correction(enc.encode(q, contacts, labels))
+    before = enc.decode(v, contacts, labels)
+    flags = [[True]] + [[]] * (len(q) - 1)  # row 0's first contact only
+    pinned_rows = enc.decode(v, contacts, labels, flags)
+    assert not np.allclose(pinned_rows[0], before[0])
+    np.testing.assert_allclose(pinned_rows[1:], before[1:])
+    np.testing.assert_allclose(enc.decode(v, contacts, labels), before)  # not the cached pin

@@ -224,7 +224,7 @@ def test_grammar_with_contact_patches_puts_one_after_each_position(patched):
 
 def test_a_model_with_contact_patches_samples_them_steered_or_not(patched, cloud):
     """Every written contact carries a patch the model chose, steered contacts too, and the
-    sampled grasp decodes through the patch fit."""
+    sampled grasp decodes through the patch fit, a steering point pinned."""
     model, p = patched
     pred = predict_grasps(model, p, cloud, "grasp it", num_samples=4, seed=0)
     assert pred.stats["parsed"] == 4
@@ -241,6 +241,11 @@ def test_a_model_with_contact_patches_samples_them_steered_or_not(patched, cloud
         assert np.linalg.norm(row[0][1] - at) < 0.01  # the steered point, to a bin
         assert all(k is not None for k in p.decode(ids).patches)
     assert np.isfinite(steered.grasps.qpos).all()
+    # the steered point (given) is pinned in the patch fit, the link-only one (the model's) not
+    for j, ids in enumerate(steered.token_ids):
+        pinned = p.decode(ids, steered.centre, [True, False]).action
+        np.testing.assert_allclose(steered.actions[j], pinned)
+        assert not np.allclose(pinned, p.decode(ids, steered.centre).action)
 
 
 def test_contact_patches_travel_with_the_processor(patched, tmp_path):

@@ -318,7 +318,7 @@ def _sample(
             logits = logits[:, -1]
         sampled = torch.stack(steps, 1).tolist() if steps else [[] for _ in range(b)]
         all_ids += [list(head) + row + tail for row in sampled]
-    return _decode(processor, all_ids, centre)
+    return _decode(processor, all_ids, centre, [xyz is not None for _, xyz in steer])
 
 
 def concat_predictions(parts: list[GraspPrediction]) -> GraspPrediction:
@@ -348,12 +348,16 @@ def _sample_rows(scores: torch.Tensor, temp: torch.Tensor, top_p_warp, gen) -> t
     return out
 
 
-def _decode(processor: DexterProcessor, answers: list[list[int]], centre) -> GraspPrediction:
+def _decode(
+    processor: DexterProcessor, answers: list[list[int]], centre, pinned: Sequence[bool] = ()
+) -> GraspPrediction:
+    """Answers → grasps; ``pinned`` marks the steering contacts whose points the user gave (the
+    patch fit pins them)."""
     actions, contacts, kept, failed = [], [], [], 0
     for a in answers:
         a = a[: a.index(processor.ids.im_end) + 1] if processor.ids.im_end in a else a
         try:
-            g = processor.decode(a, centre)
+            g = processor.decode(a, centre, pinned)
         except ValueError:
             failed += 1
             continue

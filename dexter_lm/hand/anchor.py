@@ -50,6 +50,10 @@ DAMPING = 0.05  # of the normal equations: directions no normal constrains stay 
 # link off its point; a grasp whose contacts agree keeps weights near 1 and its exact fit
 FIT_SCALE = 0.01  # m
 FIT_ROUNDS = 8
+# the weight of a pinned contact (a user's steering point) in that fit, against at most 1 for
+# each of the model's own: in effect a hard constraint, so the hand meets the point and the
+# model's contacts settle the rest of the pose about it
+PIN_WEIGHT = 100.0
 MAX_STEP = 0.01  # m per round: a poorly constrained direction must not run away
 
 
@@ -309,6 +313,7 @@ class AnchorSolver:
         contacts: list[list[tuple[int, np.ndarray]]],
         targets: list[list[np.ndarray]],
         frames: np.ndarray | None = None,
+        fixed: list[np.ndarray] | None = None,
     ) -> np.ndarray:
         """Palm rotations (N, 3, 3) that put given points of the links onto the contacts,
         point to point: ``targets[r][k]`` (3,) is the point of contact k's link, in that
@@ -317,7 +322,10 @@ class AnchorSolver:
         prior as :meth:`rotation` (the grasp middle at the frame's origin), so two contacts
         fix the turn about their line, reweighted :data:`FIT_ROUNDS` times by each contact's
         gap (:data:`FIT_SCALE`). A row with fewer than :data:`ROTATION_MIN_CONTACTS`
-        contacts gets the identity. The position for a rotation is :meth:`fit_translation`."""
+        contacts gets the identity. ``fixed[r]`` (bool, one per contact) pins contacts: a
+        user's steering points, weighted :data:`PIN_WEIGHT` and never reweighted, so the hand
+        meets them even where the model's own contacts disagree. The position for a rotation is
+        :meth:`fit_translation`."""
         joints = np.atleast_2d(np.asarray(joints, np.float64))
         n = len(joints)
         if len(contacts) != n or len(targets) != n:
@@ -336,10 +344,11 @@ class AnchorSolver:
             a = self._palm_points(frames[r], links, ts)
             P = np.vstack([p, np.zeros(3)])
             A = np.vstack([a, mid[r]])
-            w = np.ones(len(p))
+            keep = _fixed_row(fixed, r, len(p))
+            w = np.where(keep, PIN_WEIGHT, 1.0)
             for _ in range(FIT_ROUNDS):
                 Rr, t = _kabsch(P, A, np.r_[w, CENTRE_PRIOR])
-                w = _cauchy(np.linalg.norm(a @ Rr.T + t - p, axis=1))
+                w = np.where(keep, PIN_WEIGHT, _cauchy(np.linalg.norm(a @ Rr.T + t - p, axis=1)))
             R[r] = _kabsch(P, A, np.r_[w, CENTRE_PRIOR])[0]
         return R
 
@@ -350,12 +359,13 @@ class AnchorSolver:
         contacts: list[list[tuple[int, np.ndarray]]],
         targets: list[list[np.ndarray]],
         frames: np.ndarray | None = None,
+        fixed: list[np.ndarray] | None = None,
     ) -> np.ndarray:
         """Palm positions (N, 3) for rotations ``quat`` (N, 4) that put the links' given
         points (``targets``, as in :meth:`fit_points`) onto the contacts, point to point (the
-        mean offset, reweighted as :meth:`fit_points` reweights). A row with fewer than
-        :data:`ROTATION_MIN_CONTACTS` contacts gets :meth:`translation`'s answer (one point
-        onto its link's surface, or none: the middle at the origin)."""
+        mean offset, reweighted as :meth:`fit_points` reweights, ``fixed`` as there). A row
+        with fewer than :data:`ROTATION_MIN_CONTACTS` contacts gets :meth:`translation`'s
+        answer (one point onto its link's surface, or none: the middle at the origin)."""
         quat = np.atleast_2d(np.asarray(quat, np.float64))
         n = len(quat)
         frames = self.link_frames(joints) if frames is None else frames
@@ -371,10 +381,11 @@ class AnchorSolver:
             links = np.array([li for li, _ in contacts[r]], dtype=np.int64)
             p = np.stack([np.asarray(x, np.float64) for _, x in contacts[r]])
             gap = p - self._palm_points(frames[r], links, targets[r]) @ R[r].T
-            w = np.ones(len(p))
+            keep = _fixed_row(fixed, r, len(p))
+            w = np.where(keep, PIN_WEIGHT, 1.0)
             for _ in range(FIT_ROUNDS):
                 t[r] = (w[:, None] * gap).sum(0) / w.sum()
-                w = _cauchy(np.linalg.norm(gap - t[r], axis=1))
+                w = np.where(keep, PIN_WEIGHT, _cauchy(np.linalg.norm(gap - t[r], axis=1)))
             t[r] = (w[:, None] * gap).sum(0) / w.sum()
         return t
 
@@ -389,6 +400,16 @@ def _kabsch(P: np.ndarray, A: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np
     D[2, 2] = np.sign(np.linalg.det(U @ Vt))
     R = U @ D @ Vt
     return R, cp - R @ ca
+
+
+def _fixed_row(fixed: list[np.ndarray] | None, r: int, count: int) -> np.ndarray:
+    """Row r's contacts that keep their full weight (none where ``fixed`` is None)."""
+    if fixed is None:
+        return np.zeros(count, bool)
+    keep = np.asarray(fixed[r], bool)
+    if keep.shape != (count,):
+        raise ValueError(f"fixed: row {r} marks {keep.size} contacts, it has {count}")
+    return keep
 
 
 def _cauchy(gap: np.ndarray) -> np.ndarray:

@@ -492,13 +492,17 @@ class DexterProcessor:
             for i in ids
         ]
 
-    def decode(self, ids: Sequence[int], centre: np.ndarray | None = None) -> DecodedGrasp:
+    def decode(
+        self, ids: Sequence[int], centre: np.ndarray | None = None, pinned: Sequence[bool] = ()
+    ) -> DecodedGrasp:
         """Answer ids → action (in the data layout) and contacts, shifted back to the object
-        frame by ``centre``."""
+        frame by ``centre``. ``pinned[i]`` marks contact i as a user's (steering, its point
+        given), which an anchored layout's patch fit pins."""
         g = self.grasp_tokenizer.decode(self.ids_to_tokens(ids))
         if self.anchored is not None:
             patches = [g.patches] if self.patches is not None else None
-            action = self.anchored.decode(g.action[None], [g.contacts], patches)[0]
+            action = self.anchored.decode(g.action[None], [g.contacts], patches,
+                                          [list(pinned)])[0]  # fmt: skip
             g = DecodedGrasp(action, g.contacts, self.data_layout.name, g.has_contact_block,
                              g.patches)  # fmt: skip
         if centre is None:

@@ -84,9 +84,22 @@ def _anchor_patches(contacts: Contacts, patches: Patches | None) -> list[int] | 
     return out
 
 
-def _key(joints: np.ndarray, anchors: list[tuple[int, np.ndarray]], patches=None) -> bytes:
+def _pinned(contacts: Contacts, flags: Sequence[bool]) -> np.ndarray:
+    """Of the contacts :func:`_anchors` keeps, in its order, those a flag marks (``flags[i]``
+    for written contact i, none past the flags' end)."""
+    return np.array(
+        [i < len(flags) and bool(flags[i]) for i, (link, xyz) in enumerate(contacts)
+         if xyz is not None and link in CONTACT_LINKS],
+        dtype=bool,
+    )  # fmt: skip
+
+
+def _key(
+    joints: np.ndarray, anchors: list[tuple[int, np.ndarray]], patches=None, pinned=None
+) -> bytes:
     key = joints.tobytes() + b"".join(bytes([li]) + p.tobytes() for li, p in anchors)
-    return key if patches is None else key + b"|" + bytes(patches)
+    key = key if patches is None else key + b"|" + bytes(patches)
+    return key if pinned is None else key + b"#" + pinned.tobytes()
 
 
 class AnchoredEncoding:
@@ -153,14 +166,21 @@ class AnchoredEncoding:
         return out
 
     def rotation_anchor(
-        self, joints: np.ndarray, contacts: Sequence[Contacts], patches=None
+        self,
+        joints: np.ndarray,
+        contacts: Sequence[Contacts],
+        patches=None,
+        pinned: Sequence[Sequence[bool]] | None = None,
     ) -> np.ndarray:
         """(N, 3, 3) rotations the solve puts the hand in for joints (N, 22) and contacts (and,
-        with contact patches, each contact's patch)."""
+        with contact patches, each contact's patch; ``pinned[r][i]`` pins a contact in the
+        fit, :meth:`AnchorSolver.fit_points`)."""
         joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
         anchors = [_anchors(c) for c in contacts]
         plist = self._patch_list(contacts, patches)
-        keys = [_key(j, a, p) for j, a, p in zip(joints, anchors, plist)]
+        fixed = self._fixed(contacts, pinned)
+        keys = [_key(j, a, p, None if fixed is None else fixed[r])
+                for r, (j, a, p) in enumerate(zip(joints, anchors, plist))]  # fmt: skip
         missing = [i for i, k in enumerate(keys) if k not in self._rotations]
         if missing:
             frames = self._link_frames(joints[missing])
@@ -169,8 +189,9 @@ class AnchoredEncoding:
             else:
                 targets = self._targets([anchors[i] for i in missing], [plist[i] for i in missing])
                 got = self.solver.fit_points(
-                    joints[missing], [anchors[i] for i in missing], targets, frames
-                )
+                    joints[missing], [anchors[i] for i in missing], targets, frames,
+                    None if fixed is None else [fixed[i] for i in missing],
+                )  # fmt: skip
             if len(self._rotations) + len(missing) > self._cache_size:
                 self._rotations.clear()
             for i, r in zip(missing, got):
@@ -189,17 +210,32 @@ class AnchoredEncoding:
         return np.stack([self._frames[k] for k in keys])
 
     def anchor(
-        self, quat: np.ndarray, joints: np.ndarray, contacts: Sequence[Contacts], patches=None
+        self,
+        quat: np.ndarray,
+        joints: np.ndarray,
+        contacts: Sequence[Contacts],
+        patches=None,
+        pinned: Sequence[Sequence[bool]] | None = None,
     ):
         """(N, 3) anchor positions for rotations (N, 4) and joints (N, 22) (with contact
-        patches: the point-to-point fit of the patches' centres onto the points)."""
+        patches: the point-to-point fit of the patches' centres onto the points, the
+        ``pinned`` contacts pinned, as in :meth:`rotation_anchor`)."""
         joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
         frames = self._link_frames(joints)
         anchors = [_anchors(c) for c in contacts]
         if self.patches is None:
             return self.solver.translation(quat, joints, anchors, frames)
         targets = self._targets(anchors, self._patch_list(contacts, patches))
-        return self.solver.fit_translation(quat, joints, anchors, targets, frames)
+        fixed = self._fixed(contacts, pinned)
+        return self.solver.fit_translation(quat, joints, anchors, targets, frames, fixed)
+
+    def _fixed(self, contacts: Sequence[Contacts], pinned) -> list[np.ndarray] | None:
+        """Per row, which of the contacts the solve keeps are pinned (None: none)."""
+        if pinned is None or not any(any(f) for f in pinned):
+            return None
+        if len(pinned) != len(contacts):
+            raise ValueError(f"pinned: {len(pinned)} lists for {len(contacts)} rows")
+        return [_pinned(c, f) for c, f in zip(contacts, pinned)]
 
     def _targets(self, anchors: list, plist: list) -> list[list[np.ndarray]]:
         """Each anchor's patch centre in its link's frame."""
@@ -235,10 +271,17 @@ class AnchoredEncoding:
         return v
 
     def decode(
-        self, anchored: np.ndarray, contacts: Sequence[Contacts], patches=None
+        self,
+        anchored: np.ndarray,
+        contacts: Sequence[Contacts],
+        patches=None,
+        pinned: Sequence[Sequence[bool]] | None = None,
     ) -> np.ndarray:
         """(N, 29) anchored29 vectors and the contacts written with them (and, with contact
-        patches, their patches) → (N, 29) dexter29."""
+        patches, their patches) → (N, 29) dexter29. ``pinned[r][i]`` marks row r's contact i
+        as a user's (a steering contact with its point given), which the patch fit pins
+        (:data:`~dexter_lm.hand.anchor.PIN_WEIGHT`): the hand meets it even where the model's
+        own contacts disagree."""
         v = np.atleast_2d(np.asarray(anchored, np.float64))
         if v.shape[1] != POSE_DIM:
             raise ValueError(f"anchored actions: expected shape (N, {POSE_DIM}), got {v.shape}")
@@ -250,10 +293,10 @@ class AnchoredEncoding:
         quat[tiny] = [1.0, 0.0, 0.0, 0.0]
         quat = canonical_quat(quat)
         if self.solves_rotation:
-            Ra = self.rotation_anchor(joints, contacts, patches)
+            Ra = self.rotation_anchor(joints, contacts, patches, pinned)
             R = np.einsum("nij,njk->nik", Ra, quat_to_matrix(quat).reshape(-1, 3, 3))
             quat = matrix_to_quat(R).reshape(-1, 4)
-        t0 = self.anchor(quat, joints, contacts, patches)
+        t0 = self.anchor(quat, joints, contacts, patches, pinned)
         R = quat_to_matrix(quat).reshape(-1, 3, 3)
         t = t0 + np.einsum("nij,nj->ni", R, v[:, RESIDUAL])
         return np.concatenate([t, quat, joints], axis=1)
