@@ -535,6 +535,10 @@ def test_taxonomy_summary_per_type(tmp_path):
     assert "old" not in written and written.endswith(f"{DOCS_END}\n\nafter\n")
     assert "    dexter taxonomy --x\n" in written and "| Tripod | 2 |" in written
     assert "# Generation from gripper poses" not in written
+    from dexter_lm.generation.loading import default_model_dir
+
+    shipped = docs_block({**report, "model": str(default_model_dir())}, "dexter taxonomy")
+    assert "model: the shipped default;" in shipped and str(default_model_dir()) not in shipped
     (tmp_path / "data").mkdir()
     bare = tmp_path / "bare.md"
     bare.write_text("no markers\n")

@@ -76,8 +76,13 @@ DOCS_END = "<!-- end of dexter taxonomy -->"
 
 
 def docs_block(report: dict, command: str) -> str:
-    """The command and its tables, for the marked block of a docs page."""
+    """The command and its tables, for the marked block of a docs page (the shipped model
+    named as such, not by this machine's path to it)."""
+    from dexter_lm.generation.loading import default_model_dir
+
     body = summary_markdown(report).split("\n", 2)[2]  # the summary without its title
+    if Path(report["model"]).resolve() == default_model_dir().resolve():
+        body = body.replace(f"model {report['model']};", "model: the shipped default;", 1)
     return f"    {command}\n\n{body}"
 
 
