@@ -204,7 +204,8 @@ def test_trained_pointer_model_writes_contacts_on_the_cloud(tmp_path):
 
 
 def test_pointer_config_without_contacts_builds_no_pointer(tmp_path):
-    """The w/o-ER ablation of a pointer config: no contact section, so nothing to point at."""
+    """The w/o-ER ablation of a pointer (and contact-patch) config: no contact section, so
+    nothing to point at and no patches to name."""
     from dexter_lm.generation.loading import load_model
     from dexter_lm.training.synthetic import make_synthetic_dataset, tiny_run_config
     from dexter_lm.training.trainer import train
@@ -212,8 +213,10 @@ def test_pointer_config_without_contacts_builds_no_pointer(tmp_path):
     data = make_synthetic_dataset(tmp_path / "data", 2, 4, 200, seed=5)
     cfg = tiny_run_config(
         train__steps=2, train__save_every=2, model__contact_pointer=True,
-        model__pointer_relative=True, data__with_contacts=False,
+        model__pointer_relative=True, data__with_contacts=False, model__contact_patches=8,
+        model__action_layout="solved29",
     )  # fmt: skip
     train(cfg, data, tmp_path / "run", progress=False)
     model, processor, _ = load_model(tmp_path / "run")
     assert model.pointer is None and not processor.with_contacts
+    assert processor.patches is None and processor.grasp_tokenizer.contact_patches == 0

@@ -36,7 +36,10 @@ def build_processor(
         if data_cfg.grasp_type_prompt > 0:  # the type sentences, so each is a few tokens
             texts += [build_prompt(grasp_type_phrase(t), spec) for t in TEMPLATES]
         tokenizer = train_text_tokenizer(texts, vocab_size=model_cfg.text_vocab_size, spec=spec)
-    patches = LinkPatches.build(model_cfg.contact_patches) if model_cfg.contact_patches else None
+    # the w/o-ER ablation of a patch config has no contacts to place: no patches (as it has no
+    # pointer), so "the same config with data.with_contacts=false" is its twin
+    use_patches = model_cfg.contact_patches and data_cfg.with_contacts
+    patches = LinkPatches.build(model_cfg.contact_patches) if use_patches else None
     grasp_tok = fit_statistics(model_cfg, data_cfg, records, objects, spec, patches=patches)
     return DexterProcessor(
         tokenizer,
