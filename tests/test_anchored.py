@@ -347,8 +347,8 @@ def test_patch_fit_gives_way_to_a_contact_the_others_disagree_with(solver, hand,
 def test_a_pinned_contact_keeps_its_pull_in_the_patch_fit(solver, hand, patches):
     """A steering contact the user gave, 3 cm off where the model's other contacts put the
     hand: pinned, the fit brings its link's patch onto it; unpinned, it gives way to the
-    others. Through AnchoredEncoding the pins change only the pinned
-    rows' decoding, and the cache keeps the two apart."""
+    others. Through AnchoredEncoding the pins change only the pinned rows' decoding, and the
+    cache keeps the two apart."""
     q = _poses(8, 51, hand)
     R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
     q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))

@@ -403,7 +403,7 @@ def _kabsch(P: np.ndarray, A: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np
 
 
 def _fixed_row(fixed: list[np.ndarray] | None, r: int, count: int) -> np.ndarray:
-    """Row r's contacts that keep their full weight (none where ``fixed`` is None)."""
+    """Row r's pinned contacts (none where ``fixed`` is None)."""
     if fixed is None:
         return np.zeros(count, bool)
     keep = np.asarray(fixed[r], bool)
