@@ -304,25 +304,34 @@ def test_patch_solve_recovers_the_pose_where_points_alone_leave_a_turn(solver, h
         enc.decode(v, contacts, wrong)
 
 
-def test_patch_fit_gives_way_to_a_contact_the_others_disagree_with(solver, hand, patches):
-    """One of six contacts spread over the hand written 3 cm off its patch (as a sampled
-    answer may be): the reweighted fit keeps the hand near the five that agree, where least
-    squares shifts and turns the whole hand towards the stray one."""
-    import dexter_lm.hand.anchor as anchor
-
-    q = _poses(8, 41, hand)
+def _stray_first_contact(solver, hand, patches, links, seed: int):
+    """8 poses with their grasp middle at the origin and contacts at patch centres of
+    ``links``, the first contact of each moved 3 cm off its patch (as a sampled answer's may
+    be): the poses, contacts, patch labels, and the fit's anchors, target points and frames."""
+    q = _poses(8, seed, hand)
     R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
     q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
-    spread = ["rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal", "rh_palm"]
-    contacts, labels = _patch_contacts(q, solver, patches, spread, 42)
-    rng = np.random.default_rng(43)
+    contacts, labels = _patch_contacts(q, solver, patches, links, seed + 1)
+    rng = np.random.default_rng(seed + 2)
     for row in contacts:
         link, p = row[0]
         d = rng.normal(size=3)
         row[0] = (link, p + 0.03 * d / np.linalg.norm(d))
     anchors = [[(CONTACT_LINKS.index(lk), p) for lk, p in row] for row in contacts]
     targets = [list(patches.local([li for li, _ in a], lab)) for a, lab in zip(anchors, labels)]
-    frames = solver.link_frames(q[:, 7:])
+    return q, contacts, labels, anchors, targets, solver.link_frames(q[:, 7:])
+
+
+def test_patch_fit_gives_way_to_a_contact_the_others_disagree_with(solver, hand, patches):
+    """One of six contacts spread over the hand written 3 cm off its patch (as a sampled
+    answer may be): the reweighted fit keeps the hand near the five that agree, where least
+    squares shifts and turns the whole hand towards the stray one."""
+    import dexter_lm.hand.anchor as anchor
+
+    spread = ["rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_lfdistal", "rh_palm"]
+    q, contacts, labels, anchors, targets, frames = _stray_first_contact(
+        solver, hand, patches, spread, 41
+    )
 
     def errors(fit_rounds: int):
         anchor.FIT_ROUNDS = fit_rounds
@@ -349,19 +358,10 @@ def test_a_pinned_contact_keeps_its_pull_in_the_patch_fit(solver, hand, patches)
     hand: pinned, the fit brings its link's patch onto it; unpinned, it gives way to the
     others. Through AnchoredEncoding the pins change only the pinned rows' decoding, and the
     cache keeps the two apart."""
-    q = _poses(8, 51, hand)
-    R = quat_to_matrix(q[:, 3:7]).reshape(-1, 3, 3)
-    q[:, :3] = -np.einsum("nij,nj->ni", R, solver.middle(solver.link_frames(q[:, 7:])))
     spread = ["rh_thdistal", "rh_ffdistal", "rh_mfdistal", "rh_rfdistal", "rh_palm"]
-    contacts, labels = _patch_contacts(q, solver, patches, spread, 52)
-    rng = np.random.default_rng(53)
-    for row in contacts:
-        link, p = row[0]
-        d = rng.normal(size=3)
-        row[0] = (link, p + 0.03 * d / np.linalg.norm(d))
-    anchors = [[(CONTACT_LINKS.index(lk), p) for lk, p in row] for row in contacts]
-    targets = [list(patches.local([li for li, _ in a], lab)) for a, lab in zip(anchors, labels)]
-    frames = solver.link_frames(q[:, 7:])
+    q, contacts, labels, anchors, targets, frames = _stray_first_contact(
+        solver, hand, patches, spread, 51
+    )
 
     def stray_gap(fixed):
         R = solver.fit_points(q[:, 7:], anchors, targets, frames, fixed)

@@ -59,12 +59,17 @@ RESIDUAL = slice(26, 29)
 TURN = slice(22, 26)
 
 
+def _solvable(link: str, xyz) -> bool:
+    """Whether the solve can use a contact: a link with a collision surface, and a point."""
+    return xyz is not None and link in CONTACT_LINKS
+
+
 def _anchors(contacts: Contacts) -> list[tuple[int, np.ndarray]]:
     """The contacts the solve can use: a link with a collision surface and a point."""
     return [
         (CONTACT_LINKS.index(link), np.asarray(xyz, np.float64))
         for link, xyz in contacts
-        if xyz is not None and link in CONTACT_LINKS
+        if _solvable(link, xyz)
     ]
 
 
@@ -76,7 +81,7 @@ def _anchor_patches(contacts: Contacts, patches: Patches | None) -> list[int] | 
         raise ValueError(f"patches: {len(patches)} for {len(contacts)} contacts")
     out = []
     for (link, xyz), k in zip(contacts, patches):
-        if xyz is None or link not in CONTACT_LINKS:
+        if not _solvable(link, xyz):
             continue
         if k is None:
             raise ValueError(f"patches: contact {link!r} has a point but no patch")
@@ -89,9 +94,18 @@ def _pinned(contacts: Contacts, flags: Sequence[bool]) -> np.ndarray:
     for written contact i, none past the flags' end)."""
     return np.array(
         [i < len(flags) and bool(flags[i]) for i, (link, xyz) in enumerate(contacts)
-         if xyz is not None and link in CONTACT_LINKS],
+         if _solvable(link, xyz)],
         dtype=bool,
     )  # fmt: skip
+
+
+def _fixed(contacts: Sequence[Contacts], pinned) -> list[np.ndarray] | None:
+    """Per row, which of the contacts the solve keeps are pinned (None: none)."""
+    if pinned is None or not any(any(f) for f in pinned):
+        return None
+    if len(pinned) != len(contacts):
+        raise ValueError(f"pinned: {len(pinned)} lists for {len(contacts)} rows")
+    return [_pinned(c, f) for c, f in zip(contacts, pinned)]
 
 
 def _key(
@@ -154,7 +168,7 @@ class AnchoredEncoding:
         for r, cs in enumerate(contacts):
             row = []
             for link, xyz in cs:
-                if xyz is None or link not in CONTACT_LINKS:
+                if not _solvable(link, xyz):
                     row.append(None)
                     continue
                 li = CONTACT_LINKS.index(link)
@@ -178,7 +192,7 @@ class AnchoredEncoding:
         joints = np.ascontiguousarray(np.atleast_2d(joints), dtype=np.float64)
         anchors = [_anchors(c) for c in contacts]
         plist = self._patch_list(contacts, patches)
-        fixed = self._fixed(contacts, pinned)
+        fixed = _fixed(contacts, pinned)
         keys = [_key(j, a, p, None if fixed is None else fixed[r])
                 for r, (j, a, p) in enumerate(zip(joints, anchors, plist))]  # fmt: skip
         missing = [i for i, k in enumerate(keys) if k not in self._rotations]
@@ -226,16 +240,8 @@ class AnchoredEncoding:
         if self.patches is None:
             return self.solver.translation(quat, joints, anchors, frames)
         targets = self._targets(anchors, self._patch_list(contacts, patches))
-        fixed = self._fixed(contacts, pinned)
+        fixed = _fixed(contacts, pinned)
         return self.solver.fit_translation(quat, joints, anchors, targets, frames, fixed)
-
-    def _fixed(self, contacts: Sequence[Contacts], pinned) -> list[np.ndarray] | None:
-        """Per row, which of the contacts the solve keeps are pinned (None: none)."""
-        if pinned is None or not any(any(f) for f in pinned):
-            return None
-        if len(pinned) != len(contacts):
-            raise ValueError(f"pinned: {len(pinned)} lists for {len(contacts)} rows")
-        return [_pinned(c, f) for c, f in zip(contacts, pinned)]
 
     def _targets(self, anchors: list, plist: list) -> list[list[np.ndarray]]:
         """Each anchor's patch centre in its link's frame."""
