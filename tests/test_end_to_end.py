@@ -24,6 +24,7 @@ from dexter_lm.cli.experiments import (
     hidden_point_removal,
     partial_noisy_cloud,
     results_markdown,
+    results_page,
     retrieval,
     type_fidelity_by_type,
 )
@@ -144,6 +145,9 @@ def test_results_tables_cover_every_method(results):
     assert "steer_0" in res["steering"] and "partial_noisy" in res["robustness"]
     assert "steer_1+refine" in res["steering"] and "full+refine" in res["robustness"]
     assert "**Steering**" in (results / "results.md").read_text()
+    assert res["raw_numeric_temperature"] == 0.0 and res["action_temperature"] is None
+    page = results_page(res)
+    assert "action bins 0 in the unrefined rows, 1.0 in the refined ones" in page
     for split in res["methods"].values():  # the tiny dataset's rows all have a known type
         for s in split.values():
             assert 0.0 <= s["type_fidelity"] <= 1.0 and s["type_fidelity_by_type"]["untyped"] == 0
@@ -261,6 +265,8 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     tf = probe["splits"][split]["teacher_forced"]
     sampled = probe["splits"][split]["sampled"]
     assert tf["n"] == 2 and sampled["n"] == 1 and sampled["parse_rate"] == 1.0
+    # the raw column is the unrefined path, which decodes the numeric tokens greedily
+    assert probe["action_temperature"] == probe["position_temperature"] == 0.0
     assert np.isfinite(tf["palm_translation_mm_median"]) and sampled["success_raw"] in (0.0, 1.0)
     # the solve alone, from the reference contacts and joints: a floor near the teacher-forced
     # error of any model of this layout
@@ -279,6 +285,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert "| solved29, bin label sigma 1, position dropout 0, contact patches 8 | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
     assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
+    assert row.endswith(" of 1 (T 0 / 0) |"), row
     # bad input: no markers, no such probe
     (tmp_path / "plain.md").write_text("# no markers\n")
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs",

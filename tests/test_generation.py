@@ -265,24 +265,33 @@ def test_contact_patches_travel_with_the_processor(patched, tmp_path):
 
 
 def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
-    """GenerationOptions' defaults sample every token alike; given their own temperatures, the
-    action bins and contact positions are decoded at them (0: greedy) while the links still
-    vary; unconstrained decoding refuses them."""
+    """Left unset, the numeric tokens of an unrefined answer are its most likely bins (the
+    answer is the grasp) and those of a refined one are sampled like every other token; given
+    their own temperatures, the action bins and contact positions are decoded at them (0:
+    greedy) while the links still vary; unconstrained decoding refuses them."""
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 
     model, processor = tiny
     kw = dict(num_samples=6, seed=3)
     obj = GraspObject(cloud)
+    numeric = dict(action_temperature=0.0, position_temperature=0.0)
+    assert GenerationOptions(refine=False).numeric_temperatures() == numeric
+    assert GenerationOptions().numeric_temperatures() == {
+        "action_temperature": None, "position_temperature": None}  # fmt: skip
+    assert GenerationOptions(refine=False, action_temperature=0.5).numeric_temperatures() == {
+        "action_temperature": 0.5, "position_temperature": 0.0}  # fmt: skip
+    assert GenerationOptions(refine=False, constrained=False).numeric_temperatures() == {
+        "action_temperature": None, "position_temperature": None}  # fmt: skip
     default = generate_grasps(model, processor, obj, "grip", None,
                               GenerationOptions(refine=False, **kw)).raw  # fmt: skip
     plain = predict_grasps(model, processor, cloud, "grip", **kw)
-    assert default.token_ids == plain.token_ids
-    numeric = dict(action_temperature=0.0, position_temperature=0.0)
-    pipeline = generate_grasps(model, processor, obj, "grip", None,
-                               GenerationOptions(refine=False, **numeric, **kw)).raw  # fmt: skip
     greedy = predict_grasps(model, processor, cloud, "grip", **numeric, **kw)
-    assert pipeline.token_ids == greedy.token_ids != plain.token_ids
-    assert len({tuple(t) for t in pipeline.token_ids}) > 1  # the links still vary
+    assert default.token_ids == greedy.token_ids != plain.token_ids
+    assert len({tuple(t) for t in greedy.token_ids}) > 1  # the links still vary
+    hot = dict(action_temperature=1.0, position_temperature=1.0)
+    sampled = generate_grasps(model, processor, obj, "grip", None,
+                              GenerationOptions(refine=False, **hot, **kw)).raw  # fmt: skip
+    assert sampled.token_ids == plain.token_ids
     with pytest.raises(ValueError, match="constrained=False"):
         GenerationOptions(constrained=False, action_temperature=0.0)
     GenerationOptions(constrained=False)

@@ -41,7 +41,7 @@ from dexter_lm.cli.headline import (
 )
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
-from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, STEER_WITHIN
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE, STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
@@ -504,6 +504,8 @@ def run_results(
     bar.close()
     results["temperature"] = temperature
     results.update(numeric)
+    # what an unset numeric temperature resolved to in the unrefined rows (GenerationOptions)
+    results["raw_numeric_temperature"] = RAW_NUMERIC_TEMPERATURE
     results["seconds"] = time.perf_counter() - t0
     atomic_write_text(out / "results.json", json.dumps(results, indent=1, default=float))
     atomic_write_text(out / "results.md", results_markdown(results))
@@ -795,9 +797,14 @@ Grasps of no or an unknown type are left out, and the table says how many.
 
 def _temp(results: dict, name: str) -> str:
     """A numeric token kind's temperature as recorded (runs before it was recorded sampled every
-    token at ``temperature``)."""
+    token at ``temperature``; left unset, it is ``raw_numeric_temperature`` in the unrefined
+    rows of runs that record that)."""
     value = results.get(name, results.get("temperature"))
-    return str(results.get("temperature") if value is None else value)
+    if value is not None:
+        return str(value)
+    raw = results.get("raw_numeric_temperature")
+    t = results.get("temperature")
+    return str(t) if raw is None else f"{raw:g} in the unrefined rows, {t} in the refined ones"
 
 
 def results_page(results: dict) -> str:

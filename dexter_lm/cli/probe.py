@@ -18,7 +18,8 @@ Per split (default seen_val and unseen_obj):
 - **sampled** (``rows`` rows, one sample each, the row's instruction; the links at temperature
   1 and the numeric tokens at the generation defaults unless given): the error of the
   sampled grasp to the nearest reference grasp of the same object, and the raw force-protocol
-  success of that one sample (no refinement), optionally also refined.
+  success of that one sample (the unrefined path, as ``dexter generate --no-refine`` samples
+  it), optionally also of one refined sample (drawn as a refined run draws it).
 
 The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
 same rows.
@@ -27,6 +28,7 @@ same rows.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -171,6 +173,18 @@ def _nearest_errors(qpos: np.ndarray, refs: np.ndarray) -> tuple[float, float, f
     return float(dt[k]), float(dr[k]), float(np.abs(refs[k, 7:] - qpos[7:]).mean())
 
 
+def raw_options(
+    seed: int,
+    action_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE,
+) -> GenerationOptions:
+    """One unrefined sample, at the given numeric temperatures (their unrefined defaults when
+    None)."""
+    return GenerationOptions(num_samples=1, refine=False, seed=seed,
+                             action_temperature=action_temperature,
+                             position_temperature=position_temperature)  # fmt: skip
+
+
 def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
     seed: int = 0, action_temperature: float | None = NUMERIC_TEMPERATURE,
@@ -187,16 +201,16 @@ def sampled(
         if oid not in cache:
             c = objects[oid]
             cache[oid] = GraspObject(c.points, c.normals, load_convex_pieces(c.mesh_path, c.scale))
-        opts = GenerationOptions(
-            num_samples=1,
-            refine=refine,
-            seed=seed + i,
-            action_temperature=action_temperature,
-            position_temperature=position_temperature,
-        )
-        res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts, refiner)
+        # the raw column is the unrefined path (its own numeric temperatures); the refined one
+        # refines samples drawn as a refined run draws them
+        opts = raw_options(seed + i, action_temperature, position_temperature)
+        res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts)
         raw_q.append(res.raw.grasps.qpos[0])
-        ref_q.append(res.grasps.grasps.qpos[0])
+        if refine:
+            opts = replace(opts, refine=True)
+            refined = generate_grasps(model, processor, cache[oid], r["instruction"], None,
+                                      opts, refiner)  # fmt: skip
+            ref_q.append(refined.grasps.grasps.qpos[0])
         parsed += res.raw.stats["parsed"]
         sampled_n += res.raw.stats["sampled"]
         errs.append(_nearest_errors(raw_q[-1], references[oid]))
@@ -246,9 +260,9 @@ def run_probe(
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
     data, objects = load_grasp_dataset(data_dir)
-    result: dict = {"model": str(model_dir), "splits": {},
-                    "action_temperature": action_temperature,
-                    "position_temperature": position_temperature}  # fmt: skip
+    # the raw column's numeric temperatures, as the unrefined path resolves them
+    raw_t = raw_options(seed, action_temperature, position_temperature).numeric_temperatures()
+    result: dict = {"model": str(model_dir), "splits": {}, **raw_t}
     for split in splits:
         if split not in data or len(data[split]) == 0:
             raise ValueError(f"--splits: {split!r} is not a non-empty split of {data_dir}")

@@ -16,17 +16,20 @@ def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = T
         parser.add_argument(
             "--temperature", type=float, default=1.0,
             help="temperature of the link tokens (which links touch, how many) and of any "
-            "numeric token whose own temperature is not set (0: greedy; default 1)",
+            "numeric token of a refined answer whose own temperature is not set (0: greedy; "
+            "default 1)",
         )  # fmt: skip
     parser.add_argument(
         "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,
         help="temperature of the action bins alone (the joints and the palm pose; 0: the most "
-        "likely bin, a more precise raw pose for the contacts written; default: --temperature)",
+        "likely bin, a more precise raw pose for the contacts written; default: --temperature "
+        "for grasps that are refined, which start from the sample, and 0 for grasps that are "
+        "not, for which the sample is the grasp)",
     )  # fmt: skip
     parser.add_argument(
         "--position-temperature", type=float, default=NUMERIC_TEMPERATURE,
         help="temperature of the contact positions (and contact patches) alone, as for "
-        "--action-temperature (default: --temperature)",
+        "--action-temperature (the same default)",
     )  # fmt: skip
 
 

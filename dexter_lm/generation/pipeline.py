@@ -5,9 +5,10 @@ through :func:`generate_grasps`, so the rules live here once:
 
 - the model samples ``num_samples × candidates`` grasps (steering contacts forced), every
   token at ``temperature`` unless the numeric tokens (action bins, contact positions) are
-  given their own temperatures; then, with ``candidates`` > 1, only the first of each group
-  is decoded so, and the others sample every token at ``temperature``, for the ranking to
-  choose among different poses;
+  given their own temperatures (left unset, they are the most likely bins when the answer is
+  not refined: :meth:`GenerationOptions.numeric_temperatures`); then, with ``candidates`` > 1,
+  only the first of each group is decoded so, and the others sample every token at
+  ``temperature``, for the ranking to choose among different poses;
 - with ``refine``, each is fitted to its contacts on the cloud and, when the object's convex
   pieces are known, settled on the exact geometry;
 - with ``candidates`` > 1 (refinement and pieces needed), the best of each group of
@@ -31,7 +32,7 @@ from dexter_lm.generation.predict import (
     parse_contacts,
     predict_grasps,
 )
-from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.opposition import GripperPose, gripper_steering
 from dexter_lm.grasp.taxonomy import with_grasp_type
@@ -71,7 +72,8 @@ class GenerationOptions:
     candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
     refine: bool = True
     temperature: float = 1.0  # every token whose kind has no temperature of its own
-    # the action bins' own temperature (None: ``temperature``; 0: the most likely bin)
+    # the action bins' own temperature (0: the most likely bin; None: ``temperature`` when the
+    # answer is refined, RAW_NUMERIC_TEMPERATURE when it is not, see numeric_temperatures)
     action_temperature: float | None = NUMERIC_TEMPERATURE
     position_temperature: float | None = NUMERIC_TEMPERATURE  # the contact positions' own
     top_p: float = 1.0
@@ -95,6 +97,18 @@ class GenerationOptions:
             raise ValueError("action_temperature / position_temperature: only constrained "
                              "decoding knows which tokens are bins; set both to None with "
                              "constrained=False")  # fmt: skip
+
+    def numeric_temperatures(self) -> dict[str, float | None]:
+        """The action and position temperatures this run samples at. One left at None is the
+        general ``temperature`` for an answer that is refined (refinement starts from it) and
+        :data:`~dexter_lm.grasp.constants.RAW_NUMERIC_TEMPERATURE` (the most likely bins) for
+        one that is not (it is the grasp). Unconstrained decoding has no bins: None stays."""
+        auto = None if self.refine or not self.constrained else RAW_NUMERIC_TEMPERATURE
+        return {
+            name: auto if value is None else value
+            for name, value in (("action_temperature", self.action_temperature),
+                                ("position_temperature", self.position_temperature))
+        }  # fmt: skip
 
 
 @dataclass
@@ -188,8 +202,7 @@ def generate_grasps(
         batch_size=o.batch_size, constrained=o.constrained, num_threads=o.num_threads,
         normals=obj.normals,
     )  # fmt: skip
-    numeric = {"action_temperature": o.action_temperature,
-               "position_temperature": o.position_temperature}  # fmt: skip
+    numeric = o.numeric_temperatures()
     if C == 1 or all(v is None for v in numeric.values()):
         raw = predict_grasps(model, processor, obj.points, instruction,
                              num_samples=o.num_samples * C, seed=o.seed, examples=examples,

@@ -35,8 +35,10 @@ PENETRATION_CAP = 0.01
 STEER_WITHIN = 0.01
 
 # the default sampling temperature of a grasp's numeric tokens (the action bins, the contact
-# positions and patches); None: the temperature of every other token. Decoding them greedily
-# (0) makes a raw sample a little more precise, but refinement then holds fewer grasps on
-# seen_val rows (docs/model.md, Generation), and refinement is the default path, so by default
-# they are sampled like the rest
+# positions and patches); None: chosen by whether the answer is refined. A refined answer samples
+# them at the temperature of every other token: refinement starts from the sample, and from the
+# most likely bins it holds no more grasps on seen_val rows (docs/model.md, Generation). An
+# answer that is not refined is the grasp itself, and from the most likely bins
+# (RAW_NUMERIC_TEMPERATURE, 0: greedy) it holds far more often
 NUMERIC_TEMPERATURE: float | None = None
+RAW_NUMERIC_TEMPERATURE = 0.0
