@@ -286,6 +286,16 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
     assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
     assert row.endswith(" of 1 (T 0 / 0) |"), row
+    # --keep: the rows of probes not given stay, those given are replaced, not repeated
+    old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 8
+    doc.write_text(text.replace(row, f"{old_row}\n{row}"))
+    assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc),
+                 "--keep"]) == 0  # fmt: skip
+    rows = [line for line in doc.read_text().splitlines() if line.startswith("| probe_")]
+    assert rows == [old_row, row]
+    capsys.readouterr()
+    assert main(["probe", "--compare", str(out / "probe.json"), "--keep"]) == 2
+    assert "--keep" in capsys.readouterr().err
     # bad input: no markers, no such probe
     (tmp_path / "plain.md").write_text("# no markers\n")
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs",

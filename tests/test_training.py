@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,10 @@ def test_shipped_configs_load():
 def test_overrides_and_validation(tmp_path):
     cfg = load_config(REPO / "configs" / "tiny.yaml", ["optim.lr=3e-4", "data.with_contacts=false"])
     assert cfg.optim.lr == 3e-4 and cfg.data.with_contacts is False
+    # the share of shuffled contact orders: true / false are every / no example
+    for value, share in (("true", 1.0), ("false", 0.0), ("0.25", 0.25)):
+        cfg = load_config(REPO / "configs" / "tiny.yaml", [f"data.shuffle_contacts={value}"])
+        assert cfg.data.shuffle_contacts == share
     bad = {
         "optim.lr=-1": "optim.lr",
         "train.steps=zero": "train.steps",
@@ -52,6 +57,8 @@ def test_overrides_and_validation(tmp_path):
         "train.typo=1": "train.typo",
         "optim.warmup_steps=50": "optim.warmup_steps",
         "data.position_dropout=2": "data.position_dropout",
+        "data.shuffle_contacts=1.5": "data.shuffle_contacts",
+        "data.shuffle_contacts=maybe": "data.shuffle_contacts",
         "nosection": "override",
     }
     for override, field in bad.items():
@@ -95,6 +102,35 @@ def test_stream_is_deterministic_and_shards_without_overlap(data_dir):
     np.testing.assert_array_equal(e1["points"], e2["points"])
     # each epoch visits every row once
     assert sorted(s.row(p) for p in range(len(rec), 2 * len(rec))) == list(range(len(rec)))
+
+
+def test_a_share_of_examples_writes_its_contacts_out_of_the_links_order(data_dir):
+    """data.shuffle_contacts = 0 writes every example's contacts in the order the dataset
+    stores them, 1 almost none (a shuffle may keep the order), a share in between about that
+    share."""
+    from dexter_lm.training.build import build_processor
+
+    cfg = tiny_run_config()
+    rec, obj = load_grasps(data_dir), load_objects(data_dir)
+    proc = build_processor(cfg.model, cfg.data, rec, obj)
+    link_ids = {proc.ids.links[k]: name for k, name in enumerate(proc.spec.links)}
+
+    def out_of_order(share: float) -> float:
+        data = replace(cfg.data, shuffle_contacts=share, position_dropout=0.0)
+        s = TrainingStream(rec, obj, proc, data, seed=0)
+        shuffled = many = 0
+        for position in range(400):
+            order = [link_ids[t] for t in s.example(position)["input_ids"] if t in link_ids]
+            stored = [c[0] for c in rec.contacts[s.row(position)]]
+            assert sorted(order) == sorted(stored)
+            if len(order) > 2:
+                many += 1
+                shuffled += order != stored
+        return shuffled / many
+
+    assert out_of_order(0.0) == 0.0
+    assert out_of_order(1.0) > 0.6
+    assert 0.1 < out_of_order(0.25) < 0.4
 
 
 def test_resume_matches_uninterrupted_run(tmp_path, data_dir):

@@ -49,15 +49,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--docs", type=Path, default=None,
         help="with --compare: rewrite the ablation table between this file's markers",
     )  # fmt: skip
+    parser.add_argument(
+        "--keep", action="store_true",
+        help="with --docs: keep the table's rows of other probes (those whose probe.json is "
+        "not at hand) and add or replace the rows of these",
+    )  # fmt: skip
 
 
 def _compare(args: argparse.Namespace) -> int:
     from dexter_lm.cli.probe_table import ablation_table, write_table
 
+    if args.keep and args.docs is None:
+        raise ValueError("--keep: keeps rows of a docs page's table; give --docs")
     table = ablation_table(args.compare)
     print(table, end="")
     if args.docs is not None:
-        write_table(args.docs, table)
+        write_table(args.docs, table, keep=args.keep)
         print(f"wrote the ablation table into {args.docs}")
     return 0
 

@@ -22,6 +22,7 @@ DESIGN_KEYS = (
     ("data", "position_dropout", 0.5),
     ("data", "rotation_augment", "none"),
     ("data", "with_contacts", True),
+    ("data", "shuffle_contacts", 1.0),  # a share since it was a flag: true is 1
     ("model", "point_normals", False),
     ("model", "retrieval", False),
     ("model", "numeric_bins", False),
@@ -65,6 +66,8 @@ def design(model_dir: str | Path) -> tuple[str, int | str | None]:
             parts.append(str(value))
         elif key == "with_contacts":
             parts.append("w/o ER")
+        elif key == "shuffle_contacts":
+            parts.append(f"contact order shuffled {float(value):g}")
         elif isinstance(value, bool):
             parts.append(key.replace("_", " "))
         else:
@@ -123,12 +126,25 @@ def ablation_table(paths: list[Path]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(doc: Path, table: str) -> None:
-    """Replace the ablation block of ``doc`` (between the two markers)."""
+def write_table(doc: Path, table: str, keep: bool = False) -> None:
+    """Replace the ablation block of ``doc`` (between the two markers). With ``keep``, the
+    block's rows of other probes stay, before the new ones (a probe's rows are replaced when it
+    is tabulated again): probes whose JSON is gone keep their rows."""
     doc = Path(doc)
     if not doc.is_file():
         raise ValueError(f"--docs: {str(doc)!r} not found")
     text = doc.read_text(encoding="utf-8")
     if TABLE_BEGIN not in text or TABLE_END not in text:
         raise ValueError(f"--docs: {str(doc)!r} has no ablation markers ({TABLE_BEGIN!r})")
+    if keep:
+        old = text.split(TABLE_BEGIN, 1)[1].split(TABLE_END, 1)[0].splitlines()
+        head, new_rows = table.splitlines()[:2], table.splitlines()[2:]
+        names = {_probe_name(row) for row in new_rows}
+        kept = [row for row in old[2:] if row.startswith("| ") and _probe_name(row) not in names]
+        table = "\n".join(head + kept + new_rows) + "\n"
     replace_marked_block(doc, TABLE_BEGIN, TABLE_END, table)
+
+
+def _probe_name(row: str) -> str:
+    """The probe column of a table row."""
+    return row.split("|")[1].strip()

@@ -174,7 +174,12 @@ class DataConfig:
 
     split: str = "train"
     with_contacts: bool = True  # False: the paper's w/o-ER ablation (actions only)
-    shuffle_contacts: bool = True
+    # share of training examples whose contacts are written in a random order, the rest in the
+    # order the dataset stores them (the data engine's: the links' order, palm, fingers, thumb);
+    # true / false are 1 / 0. Unsteered, a model mostly writes the order it saw most; the
+    # shuffled share teaches it to go on after a steering contact that comes first out of
+    # that order
+    shuffle_contacts: bool | float = 1.0
     position_dropout: float = 0.5  # per contact, training only
     # examples turned about the object's centre, cloud, contacts and grasp together (the
     # force and gravity protocols push along all six axes, so a turned grasp is as valid):
@@ -186,6 +191,13 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         _require(bool(self.split), "data.split", self.split, "expected a split name")
+        self.shuffle_contacts = float(self.shuffle_contacts)
+        _require(
+            0.0 <= self.shuffle_contacts <= 1.0,
+            "data.shuffle_contacts",
+            self.shuffle_contacts,
+            "expected true, false or a share in [0, 1]",
+        )
         _require(
             0.0 <= self.grasp_type_prompt <= 1.0,
             "data.grasp_type_prompt",
@@ -313,8 +325,18 @@ def _coerce(value: Any, annotation: Any, name: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(annotation) if a is not type(None)]
         if value is None or (isinstance(value, str) and value.lower() in ("none", "null")):
-            return None
-        return _coerce(value, args[0], name)
+            if len(args) < len(typing.get_args(annotation)):
+                return None
+        if len(args) == 1:
+            return _coerce(value, args[0], name)
+        for arg in args:  # the first type that takes the value, in the order written
+            try:
+                return _coerce(value, arg, name)
+            except ValueError:
+                pass
+        kinds = " or ".join({bool: "true/false", int: "an integer", float: "a number",
+                             str: "a string"}.get(a, str(a)) for a in args)  # fmt: skip
+        raise ValueError(f"{name}: expected {kinds}, got {value!r}")
     if origin is list:
         (item,) = typing.get_args(annotation)
         if isinstance(value, str):

@@ -162,6 +162,9 @@ class TrainingStream:
         contacts = r.contacts[i] if self.data.with_contacts else None
         kind = self.data.rotation_augment if self.train else "none"
         rotation = random_rotation(rng, kind)
+        shuffled = self.data.shuffle_contacts if self.train else 0.0
+        # a draw only for a share strictly between 0 and 1: those two keep their example stream
+        shuffle = shuffled >= 1.0 or (shuffled > 0.0 and rng.random() < shuffled)
         example = None
         index = self.processor.retrieval
         if index is not None:  # a grasp of the nearest other training object, same type if any
@@ -174,7 +177,7 @@ class TrainingStream:
             contacts,
             rng=rng,
             centre=self.objects.centres[oid],
-            shuffle_contacts=self.train and self.data.shuffle_contacts,
+            shuffle_contacts=shuffle,
             position_dropout=self.data.position_dropout if self.train else 0.0,
             rotation=rotation,
             normals=self.objects.normals.get(oid),
