@@ -25,6 +25,7 @@ import functools
 import json
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -580,12 +581,16 @@ def _dexgraspnet_objects(
             action_temperature=action_temperature,
             position_temperature=position_temperature,
         )
-        result = generate_grasps(model, processor, obj, f"Pick up the {cat}.", None, options,
-                                 refiner)  # fmt: skip
+        prompt = f"Pick up the {cat}."
+        # the raw column is the unrefined path (its own numeric temperatures), as the split
+        # rows' `model` is; the refined one refines samples drawn as a refined run draws them
+        raw = generate_grasps(model, processor, obj, prompt, None,
+                              replace(options, refine=False)).raw  # fmt: skip
         res[oid] = {"scale": scale}
-        variants = [("", result.raw)]
+        variants = [("", raw)]
         if refiner is not None:
-            variants.append(("refine", result.grasps))
+            refined = generate_grasps(model, processor, obj, prompt, None, options, refiner)
+            variants.append(("refine", refined.grasps))
         for tag, p in variants:
             gen = GraspTable(
                 grasps=p.grasps,
