@@ -117,9 +117,14 @@ def test_demo_judges_every_grasp_and_writes_its_report(demo):
     out, printed = demo
     assert f"report: {(out / 'report.md').resolve()}" in printed
     report = (out / "report.md").read_text()
-    # 4 prompts × 2 grasps × 2 candidates sampled, every one counted
-    assert "| success |" in report and "parse rate: 16/16" in report
+    # 4 prompts × 2 grasps × 2 candidates sampled for refinement, and the 4 × 2 unrefined
+    # grasps of the `model` rows drawn apart from them: every one counted
+    assert "| success |" in report and "parse rate: 24/24" in report
     info = json.loads((out / "demo_info.json").read_text())
+    # the unrefined rows decode their numbers greedily, as every unrefined answer does
+    assert info["raw_numeric_temperatures"] == {"action_temperature": 0.0,
+                                                "position_temperature": 0.0}  # fmt: skip
+    assert "numeric temperatures of the `model` rows: action 0.0, position 0.0" in report
     methods = {"model", "model + refine", "model + refine + rank"}
     assert set(info["methods"]) == methods
     assert {m: a["success_rate"] for m, a in info["methods"].items()} == DEMO_SUCCESS

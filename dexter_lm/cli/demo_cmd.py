@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -189,16 +190,22 @@ def run(args: argparse.Namespace) -> int:
                 continue
             if pi == 2:
                 link, point = contacts[0]
-            raw = res.raw
-            parse["sequences"] += raw.stats["sampled"]
-            parse["parsed"] += raw.stats["parsed"]
+            drawn = [res.raw]
+            if refiner is not None:
+                # the `model` rows are the unrefined path (its own numeric temperatures, the
+                # most likely bins unless set), as in `dexter results` and `dexter probe`; the
+                # refined rows refine samples drawn as a refined run draws them
+                unrefined = replace(options, refine=False, candidates=1)
+                drawn.append(generate_grasps(model, processor, obj, text, contacts, unrefined).raw)
+            for d, want in zip(drawn, [args.samples * C, args.samples]):
+                parse["sequences"] += d.stats["sampled"]
+                parse["parsed"] += d.stats["parsed"]
+                if len(d.grasps) != want:
+                    raise RuntimeError(f"{meta['object_id']}: {len(d.grasps)} of {want} "
+                                       "samples parsed")  # fmt: skip
             tag = "free" if contacts is None else ("steer_point" if pi == 2 else "steer_links")
-            if len(raw.grasps) != args.samples * C:
-                raise RuntimeError(f"{meta['object_id']}: {len(raw.grasps)} of "
-                                   f"{args.samples * C} samples parsed")  # fmt: skip
-            # the first of each group of C is the one-sample grasp; ranking picks among all C
-            first = slice(None, None, C)
-            by_method = {"model": (raw.grasps.qpos[first], raw.contacts[first])}
+            raw = drawn[-1]  # without refinement C is 1 and the run's samples are unrefined
+            by_method = {"model": (raw.grasps.qpos, raw.contacts)}
             if refiner is not None:
                 t_refine += res.seconds["refine"]
                 one = res.first if C > 1 else res.grasps
@@ -256,8 +263,10 @@ def run(args: argparse.Namespace) -> int:
     records = {r["grasp_id"]: r for r in info["grasps"]} if "grasps" in info else {}
     renders = _render_best_worst(table, records, out, args.render)
     summary = {m: infos[m]["aggregate"] for m in methods}
+    unrefined = GenerationOptions(refine=False, **temperature_options(args))
     _write_report(out, table, info, records, steering, parse, renders,
-                  time.perf_counter() - t_start, summary, t_refine)  # fmt: skip
+                  time.perf_counter() - t_start, summary, t_refine,
+                  unrefined.numeric_temperatures())  # fmt: skip
     for method in methods:
         agg = infos[method]["aggregate"]
         print(f"{method}: success {agg['success_rate']:.1%} of {agg['n']}")
@@ -312,7 +321,7 @@ def _render_best_worst(table, records: dict, out: Path, k: int) -> list[dict]:
 
 
 def _write_report(out, table, info, records, steering, parse, renders, seconds, summary,
-                  refine_seconds) -> None:  # fmt: skip
+                  refine_seconds, raw_temperatures: dict) -> None:  # fmt: skip
     agg = info["aggregate"]
     main = next(iter(summary))
     lines = ["# dexter-lm demo", "",
@@ -329,10 +338,14 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds, 
         fails = ", ".join(f"{k} {v}" for k, v in a.get("reasons", {}).items() if k != "success")
         lines.append(f"| {method} | {a['n']} | {a['success_rate']:.1%} | {ok_s} | {pen_s} | "
                      f"{fails or '–'} |")  # fmt: skip
+    temps = ", ".join(f"{k.split('_')[0]} {v}" for k, v in raw_temperatures.items())
     lines += ["", f"- parse rate: {parse['parsed']}/{parse['sequences']}",
+              f"- numeric temperatures of the `model` rows: {temps}",
               f"- run time: {seconds:.0f} s"
               + (f" (of which refinement {refine_seconds:.0f} s)" if len(summary) > 1 else ""),
-              "", "`model` is what the network wrote; `model + refine` fits each grasp to the "
+              "", "`model` is what the network wrote, drawn as an unrefined run draws it (its "
+              "numbers the most likely bins unless a temperature was set); `model + refine` "
+              "refines samples of its own draw: it fits each grasp to the "
               "contacts it wrote on the object cloud, then settles it on the object in MuJoCo "
               "(docs/refinement.md in the dexter-lm repository); `+ rank` keeps the best of "
               "several refined samples by the Q1 of its settled contacts (no simulation). The "
@@ -382,6 +395,7 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds, 
                 "parse": parse,
                 "seconds": seconds,
                 "refine_seconds": refine_seconds,
+                "raw_numeric_temperatures": raw_temperatures,
             },
             indent=1,
         )
