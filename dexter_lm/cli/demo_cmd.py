@@ -22,9 +22,11 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
   4. refine each grasp: fit it to its contacts on the object's cloud, settle it on the object,
      polish it where its contacts have little force closure (docs/refinement.md; --no-refine
      skips this),
-  5. judge every grasp in MuJoCo, the model's own and the refined ones side by side (force
-     protocol: six 1 N pushes, hold < 5 cm / 15 deg); with --candidates C, also the best of
-     C refined samples per grasp, kept by the Q1 of its settled contacts (no simulation),
+  5. judge every grasp in MuJoCo, the model's own (an unrefined draw of its own, the most
+     likely numeric bins unless --action/--position-temperature say otherwise) and the
+     refined ones side by side (force protocol: six 1 N pushes, hold < 5 cm / 15 deg); with
+     --candidates C, also the best of C refined samples per grasp, kept by the Q1 of its
+     settled contacts (no simulation),
   6. write a report folder: report.md, eval/eval_info.json (refined; ranked with
      --candidates, the one-sample refined ones then in eval_refine/), eval_raw/ (the model's
      own), plots, renders of the best and worst of them.
