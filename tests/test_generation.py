@@ -282,6 +282,12 @@ def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
         "action_temperature": 0.5, "position_temperature": 0.0}  # fmt: skip
     assert GenerationOptions(refine=False, constrained=False).numeric_temperatures() == {
         "action_temperature": None, "position_temperature": None}  # fmt: skip
+    # a ranked refined run's unrefined twin: one sample per grasp, greedy numbers, given ones kept
+    ranked = GenerationOptions(candidates=4, keep_first=True, position_temperature=0.5)
+    twin = ranked.unrefined()
+    assert (twin.refine, twin.candidates, twin.keep_first, twin.seed) == (False, 1, False, 0)
+    assert twin.numeric_temperatures() == {"action_temperature": 0.0,
+                                           "position_temperature": 0.5}  # fmt: skip
     default = generate_grasps(model, processor, obj, "grip", None,
                               GenerationOptions(refine=False, **kw)).raw  # fmt: skip
     plain = predict_grasps(model, processor, cloud, "grip", **kw)

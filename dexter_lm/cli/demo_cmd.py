@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -197,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
                 # the `model` rows are the unrefined path (its own numeric temperatures, the
                 # most likely bins unless set), as in `dexter results` and `dexter probe`; the
                 # refined rows refine samples drawn as a refined run draws them
-                unrefined = replace(options, refine=False, candidates=1)
+                unrefined = options.unrefined()
                 drawn.append(generate_grasps(model, processor, obj, text, contacts, unrefined).raw)
             for d, want in zip(drawn, [args.samples * C, args.samples]):
                 parse["sequences"] += d.stats["sampled"]
@@ -265,10 +264,10 @@ def run(args: argparse.Namespace) -> int:
     records = {r["grasp_id"]: r for r in info["grasps"]} if "grasps" in info else {}
     renders = _render_best_worst(table, records, out, args.render)
     summary = {m: infos[m]["aggregate"] for m in methods}
-    unrefined = GenerationOptions(refine=False, **temperature_options(args))
+    raw_temperatures = GenerationOptions(**temperature_options(args)).unrefined()
     _write_report(out, table, info, records, steering, parse, renders,
                   time.perf_counter() - t_start, summary, t_refine,
-                  unrefined.numeric_temperatures())  # fmt: skip
+                  raw_temperatures.numeric_temperatures())  # fmt: skip
     for method in methods:
         agg = infos[method]["aggregate"]
         print(f"{method}: success {agg['success_rate']:.1%} of {agg['n']}")

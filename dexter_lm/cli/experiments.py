@@ -25,7 +25,6 @@ import functools
 import json
 import time
 from collections import Counter
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -584,8 +583,7 @@ def _dexgraspnet_objects(
         prompt = f"Pick up the {cat}."
         # the raw column is the unrefined path (its own numeric temperatures), as the split
         # rows' `model` is; the refined one refines samples drawn as a refined run draws them
-        raw = generate_grasps(model, processor, obj, prompt, None,
-                              replace(options, refine=False)).raw  # fmt: skip
+        raw = generate_grasps(model, processor, obj, prompt, None, options.unrefined()).raw
         res[oid] = {"scale": scale}
         variants = [("", raw)]
         if refiner is not None:

@@ -98,6 +98,11 @@ class GenerationOptions:
                              "decoding knows which tokens are bins; set both to None with "
                              "constrained=False")  # fmt: skip
 
+    def unrefined(self) -> GenerationOptions:
+        """The same run without refinement: the model's own grasps, one sample per grasp (no
+        ranking), at the numeric temperatures an unrefined answer resolves to."""
+        return replace(self, refine=False, candidates=1, keep_first=False)
+
     def numeric_temperatures(self) -> dict[str, float | None]:
         """The action and position temperatures this run samples at. One left at None is the
         general ``temperature`` for an answer that is refined (refinement starts from it) and
