@@ -15,7 +15,11 @@ reject for penetration. The evaluator (``eval.metrics``) reports the same functi
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from scipy.optimize import linprog
@@ -121,6 +125,51 @@ def _origin_outside(wrenches: np.ndarray) -> bool:
     return bool(np.max(wrenches @ res.x[:6]) < -_SEPARATION)
 
 
+def _available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+# Qhull releases the GIL, so the hulls of several grasps are computed in parallel threads (the
+# scores are the same, in the same order); a few threads are enough for the dozen grasps
+# polish and ranking score at once
+Q1_THREADS = min(4, _available_cores())
+
+
+_pool: tuple[tuple[int, int], ThreadPoolExecutor] | None = None
+
+
+def _q1_pool() -> ThreadPoolExecutor:
+    """The process's pool of ``Q1_THREADS`` threads (a forked child gets its own: the parent's
+    threads do not exist there)."""
+    global _pool
+    key = (os.getpid(), Q1_THREADS)
+    if _pool is None or _pool[0] != key:
+        _pool = (key, ThreadPoolExecutor(Q1_THREADS, thread_name_prefix="q1"))
+    return _pool[1]
+
+
+@contextlib.contextmanager
+def q1_threads(n: int) -> Iterator[None]:
+    """Score Q1 on ``n`` threads inside the block (1: serially), then restore the count."""
+    global Q1_THREADS
+    if n < 1:
+        raise ValueError(f"threads: must be >= 1, got {n}")
+    before, Q1_THREADS = Q1_THREADS, int(n)
+    try:
+        yield
+    finally:
+        Q1_THREADS = before
+
+
+def _map_q1(jobs: list[tuple[np.ndarray, np.ndarray]]) -> list[float]:
+    if Q1_THREADS < 2 or len(jobs) < 2:
+        return [q1_metric(p, n) for p, n in jobs]
+    return list(_q1_pool().map(lambda job: q1_metric(*job), jobs))
+
+
 def grasp_scores(
     qpos: np.ndarray, proximity, max_penetration: float = PENETRATION_CAP
 ) -> np.ndarray:
@@ -136,9 +185,8 @@ def grasp_scores(
     # torques about the object's centre of mass, as the evaluator's Q1: about the mesh origin
     # the score would depend on where the mesh file puts it
     centre = getattr(proximity, "centre", np.zeros(3))
-    scores = np.empty(len(res.distance))
-    for i, dist in enumerate(res.distance):
-        near = dist <= Q1_CONTACT_DISTANCE
-        scores[i] = q1_metric(res.object_point[i][near] - centre, res.normal[i][near])
+    near = [dist <= Q1_CONTACT_DISTANCE for dist in res.distance]
+    jobs = [(res.object_point[i][m] - centre, res.normal[i][m]) for i, m in enumerate(near)]
+    scores = np.array(_map_q1(jobs), dtype=np.float64)
     too_deep = (res.max_penetration > max_penetration) | (res.self_penetration > max_penetration)
     return scores - too_deep

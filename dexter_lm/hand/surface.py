@@ -7,7 +7,7 @@ every run; points live in their link's frame and move with :class:`HandKinematic
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -46,6 +46,8 @@ class HandSurface:
 
     points_local: dict[str, np.ndarray]
     link_of_point: np.ndarray
+    # the samples as one (L, K, 3) tensor per dtype and device, built on first use
+    _stacked: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @classmethod
     def sample(
@@ -76,6 +78,15 @@ class HandSurface:
         self, qpos: np.ndarray | torch.Tensor, kinematics: HandKinematics
     ) -> torch.Tensor:
         """(B, 29) poses → (B, P, 3) surface points in the object frame (differentiable)."""
+        counts = {len(p) for p in self.points_local.values()}
+        if len(counts) == 1:  # as sampled: one product for all links
+            T = kinematics.forward_stacked(torch.as_tensor(qpos), links=CONTACT_LINKS)
+            key = (kinematics.dtype, kinematics.device)
+            if key not in self._stacked:
+                stacked = np.stack([self.points_local[link] for link in CONTACT_LINKS])
+                self._stacked[key] = torch.as_tensor(stacked, dtype=key[0], device=key[1])
+            pts = self._stacked[key] @ T[..., :3, :3].transpose(-1, -2) + T[..., None, :3, 3]
+            return pts.reshape(len(T), -1, 3)
         poses = kinematics.forward(torch.as_tensor(qpos), links=CONTACT_LINKS)
         out = []
         for link in CONTACT_LINKS:

@@ -4,8 +4,8 @@ object's point cloud alone.
 
 Its energy terms (contact, touch, penetration, self-penetration, prior) and why each is there:
 docs/refinement.md ("Cloud fit"); their weights are :class:`RefineConfig`'s ``w_*`` fields.
-Nearest-point searches run in a KD-tree outside the autograd graph: the gradient of a min
-reaches only its argmin, so the energy is the same.
+Nearest-point searches run outside the autograd graph (the gradient of a min reaches only its
+argmin, so the energy is the same), cached on a voxel grid (:mod:`.nearest`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 from dexter_lm.grasp.constants import POSE_DIM
 from dexter_lm.grasp.rotation import matrix_to_quat
@@ -22,6 +21,7 @@ from dexter_lm.hand.names import CONTACT_LINKS, check_link
 from dexter_lm.refinement.config import RefineConfig
 from dexter_lm.refinement.geometry import axis_angle_matrix, estimate_normals
 from dexter_lm.refinement.hand import RefineHand
+from dexter_lm.refinement.nearest import CloudNearest
 from dexter_lm.refinement.rigid_start import rigid_start
 
 Contacts = Sequence[Sequence[tuple[str, np.ndarray | None]]]
@@ -56,7 +56,7 @@ def cloud_fit(
     if len(cloud) > cfg.cloud_points:
         keep = rng.choice(len(cloud), cfg.cloud_points, replace=False)
         cloud, nrm = cloud[keep], nrm[keep]
-    tree = cKDTree(cloud)
+    nearest = CloudNearest(cloud, cfg.nearest_cell, cfg.outside_distance + cfg.nearest_cell)
     X = torch.as_tensor(cloud)
     N = torch.as_tensor(nrm / np.linalg.norm(nrm, axis=1, keepdims=True).clip(1e-12))
     B = len(qpos)
@@ -107,8 +107,7 @@ def cloud_fit(
     )
     ident = torch.zeros(B, POSE_DIM, dtype=torch.float64)
     ident[:, 3] = 1.0
-    owner = hand.link_of_point
-    onehot = torch.nn.functional.one_hot(owner, L).bool()  # (P, L)
+    K = hand.points_per_link  # the surface samples are L blocks of K, one block per link
 
     def points_and_sd():
         qp = ident.clone()
@@ -119,14 +118,15 @@ def cloud_fit(
         if cfg.inner_fraction > 0:
             # surface samples alone miss a thin part that passes right through a link
             # (a handle through the palm): points part-way to each link's centroid see it
-            centroid = (onehot.T.to(pts.dtype) @ pts) / onehot.sum(0)[:, None]
-            c = centroid[:, owner]
-            probe = torch.cat([pts, c + (1 - cfg.inner_fraction) * (pts - c)], dim=1)
+            blocks = pts.view(B, L, K, 3)
+            c = blocks.mean(2, keepdim=True)
+            inner = c + (1 - cfg.inner_fraction) * (blocks - c)
+            probe = torch.cat([pts, inner.reshape(B, L * K, 3)], dim=1)
         else:
             probe = pts
         # the nearest cloud point is found without a graph (the min's gradient only
         # reaches the argmin, so this is the same energy, at a fraction of the backward)
-        _, nn = tree.query(probe.detach().reshape(-1, 3).numpy())
+        nn = nearest.query(probe.detach().reshape(-1, 3).numpy())
         nn = torch.as_tensor(nn).reshape(B, -1)  # (B, P)
         diff = probe - X[nn]
         dist = diff.norm(dim=-1)
@@ -139,10 +139,9 @@ def cloud_fit(
     if contacts is None:
         with torch.no_grad():
             _, sd, _ = points_and_sd()
-            per_link = torch.where(onehot[None], sd[..., None].abs(), torch.inf).amin(1)
+            per_link = sd.abs().view(B, L, K).amin(2)
             want = per_link < cfg.touch_radius
 
-    big = torch.tensor(torch.inf, dtype=torch.float64)
     for step in range(cfg.steps):
         # penetration ramps up: early on the hand may pass through the object to reach
         # the side its contacts are on; by the end it is pushed fully out
@@ -153,12 +152,10 @@ def cloud_fit(
         opt.zero_grad()
         pts, sd, sd_in = points_and_sd()
         # touch: each wanted link's closest point onto the surface
-        link_sd = torch.where(onehot[None], sd[..., None].abs(), big).amin(1)  # (B, L)
+        link_sd = sd.abs().view(B, L, K).amin(2)  # (B, L)
         e_touch = (link_sd * want).sum(1)
-        # contact: wanted link with a point → link surface to that point (each surface sample
-        # against its own link's point only: the others are masked out below anyway)
-        dpt = (pts - target[:, owner]).norm(dim=-1)  # (B, P)
-        link_pt = torch.where(onehot[None], dpt[..., None], big).amin(1)
+        # contact: wanted link with a point → link surface to that point
+        link_pt = (pts.view(B, L, K, 3) - target[:, :, None]).norm(dim=-1).amin(2)  # (B, L)
         e_contact = (torch.where(has_point, link_pt, 0.0) * weight).sum(1)
         e_pen = torch.relu(-sd - cfg.penetration_tolerance).sum(1)
         e_pen = e_pen + torch.relu(-sd_in - cfg.penetration_tolerance).sum(1)

@@ -38,6 +38,9 @@ class RefineConfig:
     # point's normal says (a far point's nearest normal can face any way)
     outside_distance: float = 0.03
     inner_fraction: float = 0.5  # penetration probes this far from each surface sample inwards
+    # m: nearest cloud points are looked up per voxel of this side, each voxel's found once
+    # (nearest.py; 0: a KD-tree query per probe and step, several times slower)
+    nearest_cell: float = 0.0015
     # -- rigid start (rigid_start.py) ---------------------------------------------------------
     # m: a pointed link's centroid is placed this far out along the surface normal (its
     # thickness, clamped): the link's surface, not its middle, should meet the point

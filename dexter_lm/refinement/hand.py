@@ -34,6 +34,11 @@ class RefineHand:
         diff &= fingers[None, :] != "palm"
         self.cross_finger = diff
         self.link_of_point = torch.as_tensor(owner)
+        # the cloud fit reads the samples as one block of ``points_per_link`` per link
+        blocks = np.repeat(np.arange(len(CONTACT_LINKS)), points_per_link)
+        if not np.array_equal(owner, blocks):
+            raise RuntimeError("HandSurface: samples are not one block per link in link order")
+        self.points_per_link = points_per_link
 
     def close_pairs(self, pts: np.ndarray, margin: float):
         """(b, i, j) of hand points on different fingers closer than ``margin``, both orders
