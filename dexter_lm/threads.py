@@ -7,6 +7,7 @@ loaded machine they make sampling and refinement several times slower (docs/benc
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -14,6 +15,14 @@ import torch
 
 # below this many parameters a CPU model decodes fastest on one thread
 SMALL_MODEL_PARAMS = 20_000_000
+
+
+def available_cores() -> int:
+    """The CPUs this process may run on (its affinity where the system tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def auto_threads(model: torch.nn.Module) -> int | None:

@@ -13,7 +13,7 @@ from dexter_lm.grasp import quality
 from dexter_lm.grasp.quality import grasp_scores, q1_metric
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.hand.names import CONTACT_LINKS
-from dexter_lm.refinement import GraspRefiner
+from dexter_lm.refinement import GraspRefiner, RefineConfig
 from dexter_lm.refinement.hand import RefineHand
 from dexter_lm.refinement.nearest import CloudNearest
 
@@ -111,3 +111,39 @@ def test_threaded_q1_scores_equal_serial_ones(monkeypatch):
     assert (want > 0).sum() >= 3  # the wrap and some of its neighbours have force closure
     monkeypatch.setattr(quality, "Q1_THREADS", 1)
     assert np.array_equal(grasp_scores(q, proximity), want)
+
+
+def test_refinement_over_forked_workers_gives_the_same_grasps():
+    """Fit, settle and polish shared out over two forked workers: the grasps and figures of
+    one process, including a grasp that polish moves (the wrap turned 34° about the palm's x
+    axis) and one it leaves alone (the wrap)."""
+    from eval_fixtures import palm_axes
+
+    from dexter_lm.generation.predict import GraspPrediction
+    from dexter_lm.grasp.grasp import Grasp
+    from dexter_lm.hand.placement import PALM_FACE
+    from dexter_lm.refinement import moved, refine_prediction
+
+    pieces = cylinder_pieces()
+    import trimesh
+
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(v, f) for v, f in pieces])
+    cloud = np.asarray(trimesh.sample.sample_surface(mesh, 3000, seed=0)[0])
+    R = palm_axes(WRAP_QPOS)
+    turned = moved(WRAP_QPOS, np.r_[np.zeros(3), -0.6 * R[:, 0]], WRAP_QPOS[:3] + R @ PALM_FACE)
+    shifted = WRAP_QPOS.copy()
+    shifted[:3] += [0.01, 0.0, -0.01]
+    q = np.stack([WRAP_QPOS, turned, shifted, turned])
+    pred = GraspPrediction(
+        grasps=Grasp(q), actions=np.zeros((len(q), 4)), contacts=[[] for _ in q],
+        token_ids=[[] for _ in q], centre=np.zeros(3), stats={},
+    )  # fmt: skip
+    proximity = HandObjectProximity(pieces)
+    cfg = RefineConfig(steps=2)  # a short fit leaves the turned wraps for polish to move
+    one = refine_prediction(pred, cloud, proximity=proximity, refiner=GraspRefiner(cfg))
+    two = refine_prediction(pred, cloud, proximity=proximity, refiner=GraspRefiner(cfg, 2))
+    assert np.array_equal(one.grasps.qpos, two.grasps.qpos)
+    assert one.stats["refine"] == two.stats["refine"]
+    assert one.stats["refine"]["polished"] >= 1  # polish ran in the workers too
+    with pytest.raises(ValueError, match="workers"):
+        GraspRefiner(workers=0)

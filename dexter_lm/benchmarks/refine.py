@@ -15,11 +15,12 @@ from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.refinement import GraspRefiner, RefineConfig, polish_prediction, refine_prediction
 
 
-def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
+def bench_refinement(threads: int = 1, samples: int = 16, workers: int = 2) -> dict:
     """Grasps/s of sampling and of refining the same grasps (fit on the cloud, settle on the
     mesh, then polish the ones with little force closure), and refinement's cost relative to
     sampling, measured in the same run; polish is timed on its own too. The baseline (same run,
-    same grasps) refines them with exact nearest-point queries and serial Q1 scores."""
+    same grasps) refines them with exact nearest-point queries and serial Q1 scores; they are
+    also refined over ``workers`` forked processes."""
     torch.set_num_threads(threads)
     model, processor, _ = load_model(None)
     mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=32)
@@ -36,6 +37,10 @@ def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
     polished = polish_prediction(settled, HandObjectProximity(pieces), refiner)
     polish_s = time.perf_counter() - t0
     refine_s = settle_s + polish_s
+    # the same grasps shared out over forked workers (the same answers; only the time changes)
+    t0 = time.perf_counter()
+    refine_prediction(pred, points, pieces=pieces, refiner=GraspRefiner(workers=workers))
+    workers_s = time.perf_counter() - t0
     # the same-run baseline: a KD-tree query per probe and step, Q1 hulls one after another
     # (the refinement before its nearest-point cache and threaded scores)
     with q1_threads(1):
@@ -55,6 +60,8 @@ def bench_refinement(threads: int = 1, samples: int = 16) -> dict:
         "polish_s_per_grasp": polish_s / samples,
         "polished": polished.stats["refine"]["polished"],
         "q1_threads": Q1_THREADS,
+        "workers": workers,
+        "refine_grasps_per_s_workers": samples / workers_s,
         "baseline_refine_grasps_per_s": samples / base_s,
         "speedup_vs_baseline": base_s / refine_s,
     }

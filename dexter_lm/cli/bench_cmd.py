@@ -17,7 +17,8 @@ JSON object: for each figure its value and the same-run ratio its issue names.
   generation  grasps/s at batch 32 (default model size), ratio to a matmul FLOP roofline
   training    tokens/s and peak memory of a default-size train step
   refinement  grasps/s of contact-guided refinement (fit, settle, polish) of 16 shipped-model grasps
-              of a cylinder, and its cost relative to sampling them, same run
+              of a cylinder, and its cost relative to sampling them, same run; its speedup over
+              exact nearest-point queries and serial Q1 scores; the rate with --workers processes
   evaluation  force-protocol grasps judged per second with --workers, ratio to a bare mj_step
               loop over the same steps on the same scenes
   contacts    contact annotation grasps/s with --workers
@@ -117,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         if "refinement" in only:
             from dexter_lm.benchmarks.refine import bench_refinement
 
-            out["refinement"] = bench_refinement(threads=1)
+            out["refinement"] = bench_refinement(threads=1, workers=args.workers)
         for name in ("evaluation", "contacts"):
             if name not in only:
                 continue

@@ -60,7 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="model dir (default: shipped)")
     parser.add_argument("--samples", type=int, default=8, help="grasps per instruction (8)")
     parser.add_argument("--objects", type=int, default=len(DEMO_OBJECTS), help="how many (6)")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="processes for the simulator's verdicts and for refinement (2)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     add_temperature_arguments(parser)
     parser.add_argument("--render", type=int, default=3, help="best and worst renders (3 each)")
@@ -147,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"model: {model_dir}")
     objects = _make_objects(out, args.objects)
     rng = np.random.default_rng(args.seed)
-    refiner = GraspRefiner() if args.refine else None
+    refiner = GraspRefiner(workers=args.workers) if args.refine else None
     C = args.candidates
     methods = ["model + refine", "model"] if args.refine else ["model"]
     if C > 1:

@@ -100,7 +100,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         help="torch threads for sampling (0: automatic, one thread for a small model on CPU, "
-        "where more only spin-wait; refinement always runs on one)",
+        "where more only spin-wait; refinement's fit runs on one, see --refine-workers)",
     )
     parser.add_argument(
         "--unconstrained", action="store_true", help="sample without the grammar (ablation)"
@@ -110,6 +110,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action=argparse.BooleanOptionalAction,
         default=True,
         help="fit each grasp to its contacts and settle it on the mesh (default: on)",
+    )
+    parser.add_argument(
+        "--refine-workers",
+        type=int,
+        default=None,
+        help="processes refinement shares the grasps out over (default: up to 2, the cores "
+        "there are; the grasps are the same with any number, only the time changes)",
     )
     parser.add_argument(
         "--candidates",
@@ -197,6 +204,8 @@ def check_arguments(args: argparse.Namespace) -> bool:
         raise ValueError(f"--object: unsupported file type {suffix!r} (mesh, .npy or .npz)")
     if not args.scale > 0:
         raise ValueError(f"--scale: must be > 0, got {args.scale}")
+    if args.refine_workers is not None and args.refine_workers < 1:
+        raise ValueError(f"--refine-workers: must be >= 1, got {args.refine_workers}")
     for name in ("num_samples", "candidates", "batch_size", "cloud_points"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
@@ -307,9 +316,14 @@ def run(args: argparse.Namespace) -> int:
         constrained=not args.unconstrained,
         num_threads=args.threads or None,
     )
+    refiner = None
+    if args.refine:
+        from dexter_lm.refinement import GraspRefiner, default_workers
+
+        refiner = GraspRefiner(workers=args.refine_workers or default_workers())
     result = generate_grasps(
         model, processor, GraspObject(points, pieces=pieces), args.instruction, args.contact,
-        options, grasp_type=grasp_type, gripper=gripper,
+        options, refiner, grasp_type=grasp_type, gripper=gripper,
     )  # fmt: skip
     pred = result.grasps
     n = len(pred.grasps)

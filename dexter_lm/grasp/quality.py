@@ -26,6 +26,7 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, QhullError
 
 from dexter_lm.grasp.constants import FRICTION, PENETRATION_CAP, Q1_CONTACT_DISTANCE
+from dexter_lm.threads import available_cores
 
 Q1_EDGES = 8
 Q1_BENCH_FRICTION = FRICTION / 2  # DexGraspBench: half its simulator's friction
@@ -125,17 +126,10 @@ def _origin_outside(wrenches: np.ndarray) -> bool:
     return bool(np.max(wrenches @ res.x[:6]) < -_SEPARATION)
 
 
-def _available_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
 # Qhull releases the GIL, so the hulls of several grasps are computed in parallel threads (the
 # scores are the same, in the same order); a few threads are enough for the dozen grasps
 # polish and ranking score at once
-Q1_THREADS = min(4, _available_cores())
+Q1_THREADS = min(4, available_cores())
 
 
 _pool: tuple[tuple[int, int], ThreadPoolExecutor] | None = None

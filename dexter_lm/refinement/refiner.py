@@ -18,26 +18,46 @@ and the reasons for them are described in docs/refinement.md.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.quality import grasp_scores, q1_threads
 from dexter_lm.hand.contact import HandObjectProximity
+from dexter_lm.parallel import Backend, raise_lost, run_tasks
 from dexter_lm.refinement.cloud_fit import Contacts, cloud_fit
 from dexter_lm.refinement.config import RefineConfig
 from dexter_lm.refinement.hand import RefineHand
 from dexter_lm.refinement.polish import polish
 from dexter_lm.refinement.settle import Steer, settle
-from dexter_lm.threads import torch_threads
+from dexter_lm.threads import available_cores, torch_threads
+
+# a worker refines at least this many grasps: below it, starting one costs more than it saves
+MIN_GRASPS_PER_WORKER = 2
+
+
+def default_workers() -> int:
+    """Refinement workers the command line uses by default: up to two, the cores there are
+    (more workers than cores only queue)."""
+    return max(1, min(2, available_cores()))
 
 
 class GraspRefiner:
-    """Reusable: builds the hand kinematics and surface samples once."""
+    """Reusable: builds the hand kinematics and surface samples once.
 
-    def __init__(self, config: RefineConfig = RefineConfig()):
+    ``workers`` > 1 lets :func:`refine_prediction` split a batch of grasps over that many
+    forked worker processes (each grasp's refinement is its own, so the grasps are the same as
+    refined in one process; only the time changes). The fit's steps are too small to share out
+    over threads, and forked workers start in milliseconds with the hand model already built."""
+
+    def __init__(self, config: RefineConfig = RefineConfig(), workers: int = 1):
+        if int(workers) < 1:
+            raise ValueError(f"workers: must be >= 1, got {workers}")
         self.config = config
+        self.workers = int(workers)
         self.hand = RefineHand(config.points_per_link)
 
     def refine(
@@ -84,37 +104,117 @@ def refine_prediction(
     settling on the exact geometry and, for unsteered grasps, polishing (``polish=False``
     leaves it to :func:`polish_prediction`, after ranking); without them only the cloud fit
     runs. The model's own grasps stay in ``raw_grasps``; ``stats["refine"]`` says what ran.
+    With ``refiner.workers`` > 1 the grasps are shared out over forked workers.
     """
     if len(pred.grasps) == 0:
         return pred
     refiner = refiner or GraspRefiner()
-    has_contacts = any(pred.contacts)
-    q, figures = refiner.refine(
-        pred.grasps.qpos,
-        points,
-        normals,
-        contacts=pred.contacts if has_contacts else None,
-        steered=steered,
-        seed=seed,
-    )
-    polished = None
     settled = bool(pieces) or proximity is not None
     if settled:
-        steer = [list(cs[:steered]) for cs in pred.contacts] if steered else None
         proximity = proximity or HandObjectProximity(pieces)
-        q = refiner.settle(q, proximity, steer=steer)
-        if polish and not steered:
-            q, moves = refiner.polish(q, proximity)
-            polished = int((moves > 0).sum())
+    job = _Job(refiner, pred.grasps.qpos, pred.contacts if any(pred.contacts) else None,
+               points, normals, proximity, steered, seed, polish)  # fmt: skip
+    q, contact_mm, moves = job.run()
     stats = dict(pred.stats)
     stats["refine"] = {
         "settled": settled,
-        "polished": polished,
-        "fit_contact_mm_median": float(np.nanmedian(figures["contact_mm"]))
-        if np.isfinite(figures["contact_mm"]).any()
+        "polished": int((moves > 0).sum()) if settled and polish and not steered else None,
+        "fit_contact_mm_median": float(np.nanmedian(contact_mm))
+        if np.isfinite(contact_mm).any()
         else None,
     }
     return replace(pred, grasps=Grasp(q), raw_grasps=pred.grasps, stats=stats)
+
+
+@dataclass
+class _Job:
+    """One refinement call's inputs. Every grasp's refinement is its own, so any subset of the
+    grasps, refined apart, gives those grasps' answers of the whole batch: with
+    ``refiner.workers`` > 1 the fit and settle run on equal shares in forked workers, and
+    polish (a few grasps, each far costlier than the rest) one grasp per task."""
+
+    refiner: GraspRefiner
+    qpos: np.ndarray
+    contacts: Contacts | None
+    points: np.ndarray
+    normals: np.ndarray | None
+    proximity: HandObjectProximity | None
+    steered: int
+    seed: int
+    polish: bool
+    settled: np.ndarray | None = None  # the fitted and settled grasps, for polish_one
+
+    def run(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """→ refined (B, 29) grasps, the fit's mean contact distance (mm) and polish moves."""
+        B = len(self.qpos)
+        workers = min(self.refiner.workers, B // MIN_GRASPS_PER_WORKER)
+        # a daemonic process (a pool's worker) may not start processes of its own
+        forkable = "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+        if workers < 2 or not forkable:
+            q, contact_mm = self.fit_and_settle(np.arange(B))
+            moves = np.zeros(B, dtype=int)
+            if self.polishes:
+                q, moves = self.refiner.polish(q, self.proximity)
+            return q, contact_mm, moves
+        shares = np.array_split(np.arange(B), workers)
+        parts = _forked(self, "fit_and_settle", shares, workers)
+        q = np.concatenate([p[0] for p in parts])
+        contact_mm = np.concatenate([p[1] for p in parts])
+        moves = np.zeros(B, dtype=int)
+        below = np.zeros(0, dtype=int)
+        if self.polishes and self.refiner.config.polish_below > 0:
+            scores = grasp_scores(q, self.proximity)
+            below = np.flatnonzero(scores < self.refiner.config.polish_below)
+        if len(below):
+            self.settled = q
+            for b, (qb, mb) in zip(below, _forked(self, "polish_one", list(below), workers)):
+                q[b], moves[b] = qb, mb
+        return q, contact_mm, moves
+
+    @property
+    def polishes(self) -> bool:
+        return self.proximity is not None and self.polish and not self.steered
+
+    def fit_and_settle(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        contacts = None if self.contacts is None else [self.contacts[i] for i in rows]
+        q, figures = self.refiner.refine(self.qpos[rows], self.points, self.normals,
+                                         contacts=contacts, steered=self.steered,
+                                         seed=self.seed)  # fmt: skip
+        if self.proximity is not None:
+            steer = [list(cs[: self.steered]) for cs in contacts] if self.steered else None
+            q = self.refiner.settle(q, self.proximity, steer=steer)
+        return q, np.asarray(figures["contact_mm"], np.float64)
+
+    def polish_one(self, b: int) -> tuple[np.ndarray, int]:
+        q, moves = self.refiner.polish(self.settled[b : b + 1], self.proximity)
+        return q[0], int(moves[0])
+
+
+_FORKED: _Job | None = None  # the job forked workers inherit (never pickled)
+
+
+def _run_forked(task: tuple[str, object]):
+    if _FORKED is None:
+        raise RuntimeError("refinement worker: no job inherited (workers must be forked)")
+    method, arg = task
+    with q1_threads(1):  # the workers already share the cores out
+        return getattr(_FORKED, method)(arg)
+
+
+def _forked(job: _Job, method: str, args: list, workers: int) -> list:
+    """``job.method(arg)`` for every arg, in forked workers, in the order of ``args``."""
+    global _FORKED
+    out: dict[int, object] = {}
+    _FORKED = job
+    try:
+        # local processes always: forked workers inherit the job, a Ray actor would not
+        tasks = [(method, a) for a in args]
+        for i, part in run_tasks(_run_forked, tasks, workers=min(workers, len(tasks)),
+                                 start_method="fork", backend=Backend("local")):  # fmt: skip
+            out[i] = raise_lost(part, "refinement worker")
+    finally:
+        _FORKED = None
+    return [out[i] for i in range(len(args))]
 
 
 def polish_prediction(pred, proximity, refiner: GraspRefiner | None = None):
