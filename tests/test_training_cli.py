@@ -44,6 +44,9 @@ def test_train_resume_generate(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["grasps"] == 5 and report["parsed"] == 5
     assert report["refine"]["settled"] is False  # a point cloud: fitted, not settled
+    # the totals count refinement too; the sampling's own rate is the faster
+    assert report["total_seconds"] >= report["seconds"] + report["refine_seconds"] - 1e-3
+    assert 0 < report["total_grasps_per_s"] <= report["grasps_per_s"]
     from dexter_lm.grasp.table import read_grasp_table
 
     table = read_grasp_table(out)
@@ -63,7 +66,17 @@ def test_train_resume_generate(tmp_path, capsys):
                 "--instruction", "lift the box", "--num-samples", "2", "--cloud-points", "500",
                 "--out", str(tmp_path / "box.parquet")]  # fmt: skip
     assert main(mesh_gen) == 0
+    capsys.readouterr()
     t = read_grasp_table(tmp_path / "box.parquet")
+    # refinement over two forked workers (two grasps each) gives the grasps of one process
+    four = [*mesh_gen[:-2], "--num-samples", "4", "--out"]
+    assert main([*four, str(tmp_path / "one.parquet"), "--refine-workers", "1"]) == 0
+    two = [*four, str(tmp_path / "two.parquet"), "--refine-workers", "2"]
+    assert main(two) == 0
+    got = [read_grasp_table(tmp_path / f"{k}.parquet").grasps.qpos for k in ("one", "two")]
+    assert np.array_equal(*got) and len(got[0]) == 4
+    assert main([*two, "--refine-workers", "0"]) == 2
+    assert "--refine-workers: must be >= 1" in capsys.readouterr().err
     assert Path(t.object_path[0]).name == "box.obj" and len(t) == 2  # convex: used as it is
     assert t.extra["refined"]["settled"] is True  # a mesh: settled on its geometry
     assert main([*mesh_gen[:-1], str(tmp_path / "raw.parquet"), "--no-refine"]) == 0

@@ -358,6 +358,8 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
     seconds = result.seconds["sample"]
     refine_seconds = result.seconds.get("refine")
+    # "seconds" and "grasps_per_s" are the sampling's; the totals add refinement
+    total = seconds + (refine_seconds or 0.0)
     print(
         json.dumps(
             {
@@ -369,6 +371,8 @@ def run(args: argparse.Namespace) -> int:
                 "grasps_per_s": round(n / seconds, 2) if seconds > 0 else None,
                 "refine": pred.stats.get("refine"),
                 "refine_seconds": None if refine_seconds is None else round(refine_seconds, 3),
+                "total_seconds": round(total, 3),
+                "total_grasps_per_s": round(n / total, 2) if total > 0 else None,
             }
         )
     )
