@@ -319,3 +319,37 @@ def run_tasks(
     finally:
         for slot in list(slots):
             end(slot, kill=True)
+
+
+_FORK_FN: Callable[[Any], Any] | None = None  # what forked workers call (inherited, not sent)
+
+
+def _call_forked(arg: Any) -> Any:
+    if _FORK_FN is None:
+        raise RuntimeError("forked worker: no function inherited (workers must be forked)")
+    return _FORK_FN(arg)
+
+
+def fork_map(fn: Callable[[Any], Any], args: Iterable[Any], workers: int, what: str) -> list:
+    """``[fn(arg) for arg in args]``, computed in ``workers`` forked local processes.
+
+    Forked workers inherit ``fn`` and everything it holds (a loaded model, a built hand
+    model), so it may be a closure and starts in milliseconds; only the args and results are
+    sent. Runs in this process where fork is not available, in a daemonic process (a pool's
+    worker may not start processes) or with fewer than two workers or args. A worker lost
+    for good raises :class:`WorkerLost` naming ``what``."""
+    global _FORK_FN
+    args = list(args)
+    forkable = "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+    if workers < 2 or len(args) < 2 or not forkable:
+        return [fn(a) for a in args]
+    out: dict[int, Any] = {}
+    previous, _FORK_FN = _FORK_FN, fn
+    try:
+        # local processes always: forked workers inherit fn, a Ray actor would not
+        for i, res in run_tasks(_call_forked, args, workers=min(workers, len(args)),
+                                start_method="fork", backend=Backend("local")):  # fmt: skip
+            out[i] = raise_lost(res, what)
+    finally:
+        _FORK_FN = previous
+    return [out[i] for i in range(len(args))]

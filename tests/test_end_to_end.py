@@ -306,3 +306,19 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs",
                  str(tmp_path / "plain.md")]) == 2  # fmt: skip
     assert "no ablation markers" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_rows_generated_over_forked_workers_are_those_of_one_process(data, run):
+    from dexter_lm.cli.experiments import ObjectCache, generate_for_rows
+    from dexter_lm.generation import load_model
+
+    splits, objects = load_grasp_dataset(data / "dataset")
+    rows = [splits["train"][0]] * 3  # the tiny dataset's one row, sampled at 3 seeds
+    model, processor, _ = load_model(run)
+    cache = ObjectCache(objects)
+    kw = dict(seed=5, refiner=GraspRefiner(), candidates=2, cache=cache)
+    got = [generate_for_rows(model, processor, rows, objects, workers=w, **kw) for w in (1, 2)]
+    assert np.array_equal(got[0][0], got[1][0]) and got[0][0].shape == (3, 29)
+    assert not np.allclose(got[0][0][0], got[0][0][1])  # each row its own seed, in order
+    assert got[0][2] == got[1][2] and got[0][2]["sequences"] == 6  # 3 rows × 2 candidates

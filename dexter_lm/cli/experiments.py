@@ -21,6 +21,7 @@ growing with distance, lateral 1 mm), and the real DexGraspNet objects as extra 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import time
@@ -43,7 +44,7 @@ from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE, STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.quality import grasp_scores
+from dexter_lm.grasp.quality import grasp_scores, q1_threads
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.grasp.taxonomy import known_grasp_type
 from dexter_lm.hand.kinematics import HandKinematics
@@ -52,6 +53,7 @@ from dexter_lm.hand.names import CONTACT_LINKS
 from dexter_lm.hand.surface import link_point_distance
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.io.dexgraspnet import import_dexgraspnet
+from dexter_lm.parallel import fork_map
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
 
@@ -160,9 +162,13 @@ def generate_for_rows(
     cache: ObjectCache | None = None,
     action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE,
+    workers: int = 1,
 ) -> tuple[np.ndarray, list, dict]:
     """One grasp per row (its instruction, optionally its first ``steer_k`` contacts), through
     the generation pipeline (:func:`~dexter_lm.generation.pipeline.generate_grasps`).
+
+    With ``workers`` > 1 the rows are shared out over forked processes; every row is sampled
+    with its own seed (``seed`` + its index), so the grasps are those of one process.
 
     With a ``refiner``, each grasp is refined: fitted on the cloud, then settled on the
     object's convex pieces (full clouds only: a partial cloud stands for a robot that has no
@@ -170,8 +176,12 @@ def generate_for_rows(
     the best by :func:`~dexter_lm.grasp.quality.grasp_scores` is kept.
     """
     cache = cache or ObjectCache(objects)
-    qpos, contacts, parse = [], [], {"sequences": 0, "parsed": 0}
-    for i, r in enumerate(rows):
+    if workers > 1:  # built here once, so that every worker inherits them
+        for r in rows:
+            cache(r["object_id"]).proximity  # noqa: B018 (builds and keeps it)
+
+    def one(i: int):
+        r = rows[i]
         full = cache(r["object_id"])
         obj = full if clouds is None else GraspObject(np.asarray(clouds[i], np.float64))
         steer = [(c["link"], np.asarray(c["point"])) for c in (r["contacts"] or [])[:steer_k]]
@@ -184,13 +194,14 @@ def generate_for_rows(
             position_temperature=position_temperature,
             seed=seed + i,
         )
-        pred = generate_grasps(model, processor, obj, r["instruction"], steer or None, options,
-                               refiner).grasps  # fmt: skip
-        qpos.append(pred.grasps.qpos[0])
-        contacts.append(pred.contacts[0])
-        parse["sequences"] += pred.stats["sampled"]
-        parse["parsed"] += pred.stats["parsed"]
-    return np.asarray(qpos), contacts, parse
+        with q1_threads(1) if workers > 1 else contextlib.nullcontext():
+            pred = generate_grasps(model, processor, obj, r["instruction"], steer or None,
+                                   options, refiner).grasps  # fmt: skip
+        return pred.grasps.qpos[0], pred.contacts[0], pred.stats["sampled"], pred.stats["parsed"]
+
+    done = fork_map(one, range(len(rows)), workers, "generation worker")
+    parse = {"sequences": sum(d[2] for d in done), "parsed": sum(d[3] for d in done)}
+    return np.asarray([d[0] for d in done]), [d[1] for d in done], parse
 
 
 def _cloud_chamfer(a: np.ndarray, b: np.ndarray) -> float:
@@ -361,7 +372,9 @@ def run_results(
     bar = tqdm(total=steps, desc="results", unit="step")
     numeric = {"action_temperature": action_temperature,
                "position_temperature": position_temperature}  # fmt: skip
-    gen = _ticking(functools.partial(generate_for_rows, cache=cache, **numeric), bar)
+    gen = _ticking(
+        functools.partial(generate_for_rows, cache=cache, workers=workers, **numeric), bar
+    )
     retrieve = _ticking(functools.partial(retrieval, cache=cache), bar)
     judge_step = _ticking(judge, bar)
     results: dict = {"methods": {}, "steering": {}, "robustness": {}, "dexgraspnet": {}}

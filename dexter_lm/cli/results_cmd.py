@@ -48,7 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steer-rows", type=int, default=15)
     parser.add_argument("--robust-rows", type=int, default=20)
     parser.add_argument("--dexgraspnet", type=Path, default=None, help="DexGraspNet sample dir")
-    parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="evaluation workers, and the local processes the rows are generated and refined "
+        "in (2; every row has its own seed, so the grasps are the same with any number)",
+    )
     add_backend_arguments(parser)
     parser.add_argument("--seed", type=int, default=0)
     add_temperature_arguments(parser)

@@ -18,7 +18,6 @@ and the reasons for them are described in docs/refinement.md.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -27,7 +26,7 @@ import numpy as np
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.quality import grasp_scores, q1_threads
 from dexter_lm.hand.contact import HandObjectProximity
-from dexter_lm.parallel import Backend, raise_lost, run_tasks
+from dexter_lm.parallel import fork_map
 from dexter_lm.refinement.cloud_fit import Contacts, cloud_fit
 from dexter_lm.refinement.config import RefineConfig
 from dexter_lm.refinement.hand import RefineHand
@@ -37,6 +36,7 @@ from dexter_lm.threads import available_cores, torch_threads
 
 # a worker refines at least this many grasps: below it, starting one costs more than it saves
 MIN_GRASPS_PER_WORKER = 2
+WHAT = "refinement worker"
 
 
 def default_workers() -> int:
@@ -148,16 +148,14 @@ class _Job:
         """→ refined (B, 29) grasps, the fit's mean contact distance (mm) and polish moves."""
         B = len(self.qpos)
         workers = min(self.refiner.workers, B // MIN_GRASPS_PER_WORKER)
-        # a daemonic process (a pool's worker) may not start processes of its own
-        forkable = "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
-        if workers < 2 or not forkable:
+        if workers < 2:
             q, contact_mm = self.fit_and_settle(np.arange(B))
             moves = np.zeros(B, dtype=int)
             if self.polishes:
                 q, moves = self.refiner.polish(q, self.proximity)
             return q, contact_mm, moves
         shares = np.array_split(np.arange(B), workers)
-        parts = _forked(self, "fit_and_settle", shares, workers)
+        parts = fork_map(self._in_worker(self.fit_and_settle), shares, workers, WHAT)
         q = np.concatenate([p[0] for p in parts])
         contact_mm = np.concatenate([p[1] for p in parts])
         moves = np.zeros(B, dtype=int)
@@ -167,9 +165,18 @@ class _Job:
             below = np.flatnonzero(scores < self.refiner.config.polish_below)
         if len(below):
             self.settled = q
-            for b, (qb, mb) in zip(below, _forked(self, "polish_one", list(below), workers)):
+            polished = fork_map(self._in_worker(self.polish_one), list(below), workers, WHAT)
+            for b, (qb, mb) in zip(below, polished):
                 q[b], moves[b] = qb, mb
         return q, contact_mm, moves
+
+    @staticmethod
+    def _in_worker(method):
+        def run(arg):
+            with q1_threads(1):  # the workers already share the cores out
+                return method(arg)
+
+        return run
 
     @property
     def polishes(self) -> bool:
@@ -188,33 +195,6 @@ class _Job:
     def polish_one(self, b: int) -> tuple[np.ndarray, int]:
         q, moves = self.refiner.polish(self.settled[b : b + 1], self.proximity)
         return q[0], int(moves[0])
-
-
-_FORKED: _Job | None = None  # the job forked workers inherit (never pickled)
-
-
-def _run_forked(task: tuple[str, object]):
-    if _FORKED is None:
-        raise RuntimeError("refinement worker: no job inherited (workers must be forked)")
-    method, arg = task
-    with q1_threads(1):  # the workers already share the cores out
-        return getattr(_FORKED, method)(arg)
-
-
-def _forked(job: _Job, method: str, args: list, workers: int) -> list:
-    """``job.method(arg)`` for every arg, in forked workers, in the order of ``args``."""
-    global _FORKED
-    out: dict[int, object] = {}
-    _FORKED = job
-    try:
-        # local processes always: forked workers inherit the job, a Ray actor would not
-        tasks = [(method, a) for a in args]
-        for i, part in run_tasks(_run_forked, tasks, workers=min(workers, len(tasks)),
-                                 start_method="fork", backend=Backend("local")):  # fmt: skip
-            out[i] = raise_lost(part, "refinement worker")
-    finally:
-        _FORKED = None
-    return [out[i] for i in range(len(args))]
 
 
 def polish_prediction(pred, proximity, refiner: GraspRefiner | None = None):
