@@ -324,6 +324,17 @@ def run_tasks(
 _FORK_FN: Callable[[Any], Any] | None = None  # what forked workers call (inherited, not sent)
 
 
+def _forked_start() -> None:
+    # A forked child inherits the parent's OpenMP state but not its threads: a parallel region
+    # with the parent's thread count waits for them forever (GNU OpenMP is not fork-safe). On
+    # one thread torch runs every operation inline; the workers share the cores out anyway.
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
 def _call_forked(arg: Any) -> Any:
     if _FORK_FN is None:
         raise RuntimeError("forked worker: no function inherited (workers must be forked)")
@@ -335,9 +346,11 @@ def fork_map(fn: Callable[[Any], Any], args: Iterable[Any], workers: int, what: 
 
     Forked workers inherit ``fn`` and everything it holds (a loaded model, a built hand
     model), so it may be a closure and starts in milliseconds; only the args and results are
-    sent. Runs in this process where fork is not available, in a daemonic process (a pool's
-    worker may not start processes) or with fewer than two workers or args. A worker lost
-    for good raises :class:`WorkerLost` naming ``what``."""
+    sent. Each worker runs torch on one thread (the workers share the cores out, and a forked
+    child cannot use the parent's OpenMP threads). Runs in this process where fork is not
+    available, in a daemonic process (a pool's worker may not start processes) or with fewer
+    than two workers or args. A worker lost for good raises :class:`WorkerLost` naming
+    ``what``."""
     global _FORK_FN
     args = list(args)
     forkable = "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
@@ -348,7 +361,8 @@ def fork_map(fn: Callable[[Any], Any], args: Iterable[Any], workers: int, what: 
     try:
         # local processes always: forked workers inherit fn, a Ray actor would not
         for i, res in run_tasks(_call_forked, args, workers=min(workers, len(args)),
-                                start_method="fork", backend=Backend("local")):  # fmt: skip
+                                initializer=_forked_start, start_method="fork",
+                                backend=Backend("local")):  # fmt: skip
             out[i] = raise_lost(res, what)
     finally:
         _FORK_FN = previous

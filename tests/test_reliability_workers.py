@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -221,3 +222,25 @@ def test_ctrl_c_stops_the_run_and_its_workers(tmp_path):
     assert proc.returncode == 130 and "interrupted" in stderr and "Traceback" not in stderr
     gone, alive = psutil.wait_procs(workers + [victim], timeout=10)
     assert alive == []
+
+
+def test_fork_map_workers_run_torch_after_a_parent_used_its_threads():
+    """A parent that ran torch on two OpenMP threads, then forks: the workers' own matrix
+    products must not wait forever for the parent's threads (a forked child has none). In a
+    child process with a time limit, so that a hang fails the test instead of the suite."""
+    script = textwrap.dedent("""
+        import torch
+        from dexter_lm.parallel import fork_map
+        torch.set_num_threads(2)
+        x = torch.randn(1500, 1500)
+        assert float((x @ x).abs().sum()) > 0
+        def product(n):
+            a = torch.ones(n, n)
+            return float((a @ a)[0, 0])
+        print(fork_map(product, [1200, 1300], 2, "test"))
+        print(fork_map(product, [3, 4], 1, "test"))  # one worker: in this process
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=180)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[:2] == ["[1200.0, 1300.0]", "[3.0, 4.0]"]
