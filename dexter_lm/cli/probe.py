@@ -27,6 +27,7 @@ same rows.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -39,8 +40,10 @@ from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.quality import q1_threads
 from dexter_lm.grasp.rotation import rotation_angle_between
 from dexter_lm.grasp.table import GraspTable
+from dexter_lm.parallel import fork_map
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
 
@@ -193,27 +196,37 @@ def sampled(
     """One sample per row: errors to the nearest reference grasp of its object; force success
     raw (and refined)."""
     refiner = GraspRefiner() if refine else None
-    raw_q, ref_q, errs = [], [], []
-    parsed = sampled_n = 0
     cache: dict[str, GraspObject] = {}
-    for i, r in enumerate(rows):
+    for r in rows:  # built once here, so that forked workers inherit them
         oid = r["object_id"]
         if oid not in cache:
             c = objects[oid]
             cache[oid] = GraspObject(c.points, c.normals, load_convex_pieces(c.mesh_path, c.scale))
+            if refine:
+                cache[oid].proximity  # noqa: B018 (builds and keeps it)
+
+    def one(i: int):
+        r = rows[i]
+        oid = r["object_id"]
         # the raw column is the unrefined path (its own numeric temperatures); the refined one
         # refines samples drawn as a refined run draws them
         opts = raw_options(seed + i, action_temperature, position_temperature)
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts)
-        raw_q.append(res.raw.grasps.qpos[0])
+        refined = None
         if refine:
-            opts = replace(opts, refine=True)
-            refined = generate_grasps(model, processor, cache[oid], r["instruction"], None,
-                                      opts, refiner)  # fmt: skip
-            ref_q.append(refined.grasps.grasps.qpos[0])
-        parsed += res.raw.stats["parsed"]
-        sampled_n += res.raw.stats["sampled"]
-        errs.append(_nearest_errors(raw_q[-1], references[oid]))
+            with q1_threads(1) if workers > 1 else contextlib.nullcontext():
+                got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
+                                      replace(opts, refine=True), refiner)  # fmt: skip
+            refined = got.grasps.grasps.qpos[0]
+        return res.raw.grasps.qpos[0], refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
+
+    # every row has its own seed, so the rows may be shared out over forked workers
+    done = fork_map(one, range(len(rows)), workers if refine else 1, "probe worker")
+    raw_q = [d[0] for d in done]
+    ref_q = [d[1] for d in done]
+    parsed = sum(d[2] for d in done)
+    sampled_n = sum(d[3] for d in done)
+    errs = [_nearest_errors(q, references[r["object_id"]]) for q, r in zip(raw_q, rows)]
     errs = np.asarray(errs)
     out_stats = {
         "n": len(rows),

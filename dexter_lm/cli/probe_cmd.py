@@ -37,7 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--splits", default="seen_val,unseen_obj", help="comma-separated")
     parser.add_argument("--rows", type=int, default=24, help="sampled rows per split")
     parser.add_argument("--tf-rows", type=int, default=64, help="teacher-forced rows per split")
-    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="evaluation workers, and with --refine the processes the rows are refined in (2; "
+        "every row has its own seed, so the grasps are the same with any number)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
     add_temperature_arguments(parser, general=False)
