@@ -63,16 +63,20 @@ class HandKinematics:
             raise RuntimeError(f"kinematic chain joint order {names} differs from {JOINTS}")
         self.dtype, self.device = dtype, torch.device(device)
 
-    def forward(
-        self, qpos: torch.Tensor, links: tuple[str, ...] = LINKS
-    ) -> dict[str, torch.Tensor]:
+    def _root_and_local(self, qpos: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """(B, 4, 4) palm poses in the object frame and the chain's link poses in the palm's."""
         qpos = torch.as_tensor(qpos, dtype=self.dtype, device=self.device)
         if qpos.ndim != 2 or qpos.shape[1] != 7 + len(JOINTS):
             raise ValueError(f"qpos: expected shape (B, 29), got {tuple(qpos.shape)}")
         root = torch.eye(4, dtype=self.dtype, device=self.device).repeat(len(qpos), 1, 1)
         root[:, :3, :3] = quat_to_matrix_torch(qpos[:, 3:7])
         root[:, :3, 3] = qpos[:, :3]
-        local = self.chain.forward_kinematics(qpos[:, 7:], frame_indices=None)
+        return root, self.chain.forward_kinematics(qpos[:, 7:], frame_indices=None)
+
+    def forward(
+        self, qpos: torch.Tensor, links: tuple[str, ...] = LINKS
+    ) -> dict[str, torch.Tensor]:
+        root, local = self._root_and_local(qpos)
         return {link: root @ local[link].get_matrix() for link in links}
 
     __call__ = forward
@@ -80,11 +84,5 @@ class HandKinematics:
     def forward_stacked(self, qpos: torch.Tensor, links: tuple[str, ...] = LINKS) -> torch.Tensor:
         """As :meth:`forward`, as one (B, len(links), 4, 4) tensor: one root product for all
         links, which matters in loops of small batches (the cloud fit's hundreds of steps)."""
-        qpos = torch.as_tensor(qpos, dtype=self.dtype, device=self.device)
-        if qpos.ndim != 2 or qpos.shape[1] != 7 + len(JOINTS):
-            raise ValueError(f"qpos: expected shape (B, 29), got {tuple(qpos.shape)}")
-        root = torch.eye(4, dtype=self.dtype, device=self.device).repeat(len(qpos), 1, 1)
-        root[:, :3, :3] = quat_to_matrix_torch(qpos[:, 3:7])
-        root[:, :3, 3] = qpos[:, :3]
-        local = self.chain.forward_kinematics(qpos[:, 7:], frame_indices=None)
+        root, local = self._root_and_local(qpos)
         return root[:, None] @ torch.stack([local[link].get_matrix() for link in links], dim=1)
