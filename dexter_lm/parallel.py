@@ -333,6 +333,10 @@ def _forked_start() -> None:
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
+    # nor do Q1 scores need threads of their own here (dexter_lm.grasp.quality, where loaded)
+    quality = sys.modules.get("dexter_lm.grasp.quality")
+    if quality is not None:
+        quality.Q1_THREADS = 1
 
 
 def _call_forked(arg: Any) -> Any:
@@ -346,11 +350,11 @@ def fork_map(fn: Callable[[Any], Any], args: Iterable[Any], workers: int, what: 
 
     Forked workers inherit ``fn`` and everything it holds (a loaded model, a built hand
     model), so it may be a closure and starts in milliseconds; only the args and results are
-    sent. Each worker runs torch on one thread (the workers share the cores out, and a forked
-    child cannot use the parent's OpenMP threads). Runs in this process where fork is not
-    available, in a daemonic process (a pool's worker may not start processes) or with fewer
-    than two workers or args. A worker lost for good raises :class:`WorkerLost` naming
-    ``what``."""
+    sent. Each worker runs torch and Q1 scores on one thread (the workers share the cores
+    out, and a forked child cannot use the parent's OpenMP threads). Runs in this process
+    where fork is not available, in a daemonic process (a pool's worker may not start
+    processes) or with fewer than two workers or args. A worker lost for good raises
+    :class:`WorkerLost` naming ``what``."""
     global _FORK_FN
     args = list(args)
     forkable = "fork" in mp.get_all_start_methods() and not mp.current_process().daemon

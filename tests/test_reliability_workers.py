@@ -239,8 +239,10 @@ def test_fork_map_workers_run_torch_after_a_parent_used_its_threads():
             return float((a @ a)[0, 0])
         print(fork_map(product, [1200, 1300], 2, "test"))
         print(fork_map(product, [3, 4], 1, "test"))  # one worker: in this process
+        from dexter_lm.grasp import quality
+        print(fork_map(lambda _: quality.Q1_THREADS, [0, 1], 2, "test"))  # workers: serial Q1
     """)
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           timeout=180)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    assert done.stdout.split("\n")[:2] == ["[1200.0, 1300.0]", "[3.0, 4.0]"]
+    assert done.stdout.split("\n")[:3] == ["[1200.0, 1300.0]", "[3.0, 4.0]", "[1, 1]"]

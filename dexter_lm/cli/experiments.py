@@ -21,7 +21,6 @@ growing with distance, lateral 1 mm), and the real DexGraspNet objects as extra 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import time
@@ -44,7 +43,7 @@ from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE, STEER_WITHIN
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.quality import grasp_scores, q1_threads
+from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.grasp.taxonomy import known_grasp_type
 from dexter_lm.hand.kinematics import HandKinematics
@@ -194,9 +193,8 @@ def generate_for_rows(
             position_temperature=position_temperature,
             seed=seed + i,
         )
-        with q1_threads(1) if workers > 1 else contextlib.nullcontext():
-            pred = generate_grasps(model, processor, obj, r["instruction"], steer or None,
-                                   options, refiner).grasps  # fmt: skip
+        pred = generate_grasps(model, processor, obj, r["instruction"], steer or None,
+                               options, refiner).grasps  # fmt: skip
         return pred.grasps.qpos[0], pred.contacts[0], pred.stats["sampled"], pred.stats["parsed"]
 
     done = fork_map(one, range(len(rows)), workers, "generation worker")

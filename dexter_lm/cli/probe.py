@@ -27,7 +27,6 @@ same rows.
 
 from __future__ import annotations
 
-import contextlib
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -40,7 +39,6 @@ from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.quality import q1_threads
 from dexter_lm.grasp.rotation import rotation_angle_between
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.parallel import fork_map
@@ -214,9 +212,8 @@ def sampled(
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts)
         refined = None
         if refine:
-            with q1_threads(1) if workers > 1 else contextlib.nullcontext():
-                got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
-                                      replace(opts, refine=True), refiner)  # fmt: skip
+            got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
+                                  replace(opts, refine=True), refiner)  # fmt: skip
             refined = got.grasps.grasps.qpos[0]
         return res.raw.grasps.qpos[0], refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
 

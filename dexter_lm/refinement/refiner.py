@@ -24,7 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.quality import grasp_scores, q1_threads
+from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.hand.contact import HandObjectProximity
 from dexter_lm.parallel import fork_map
 from dexter_lm.refinement.cloud_fit import Contacts, cloud_fit
@@ -155,7 +155,7 @@ class _Job:
                 q, moves = self.refiner.polish(q, self.proximity)
             return q, contact_mm, moves
         shares = np.array_split(np.arange(B), workers)
-        parts = fork_map(self._in_worker(self.fit_and_settle), shares, workers, WHAT)
+        parts = fork_map(self.fit_and_settle, shares, workers, WHAT)
         q = np.concatenate([p[0] for p in parts])
         contact_mm = np.concatenate([p[1] for p in parts])
         moves = np.zeros(B, dtype=int)
@@ -165,18 +165,10 @@ class _Job:
             below = np.flatnonzero(scores < self.refiner.config.polish_below)
         if len(below):
             self.settled = q
-            polished = fork_map(self._in_worker(self.polish_one), list(below), workers, WHAT)
+            polished = fork_map(self.polish_one, list(below), workers, WHAT)
             for b, (qb, mb) in zip(below, polished):
                 q[b], moves[b] = qb, mb
         return q, contact_mm, moves
-
-    @staticmethod
-    def _in_worker(method):
-        def run(arg):
-            with q1_threads(1):  # the workers already share the cores out
-                return method(arg)
-
-        return run
 
     @property
     def polishes(self) -> bool:
