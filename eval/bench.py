@@ -2,7 +2,7 @@
 
     python -m eval.bench GRASPS.parquet [--n 40] [--workers 2] [--protocol force]
     python -m eval.bench GRASPS.parquet --timers [--n 16]        # where a step's time goes
-    python -m eval.bench GRASPS.parquet --compare fast [--n 699] # a preset against exact
+    python -m eval.bench GRASPS.parquet --compare fast [--n 699] [--workers 2]  # vs exact
 
 1. judges a fixed random subset of ``n`` grasps with the full evaluator (success test only:
    derive, pre-check, approach, pushes; no metrics) on ``workers`` processes → grasps/s;
@@ -18,8 +18,9 @@
 microseconds per step of each stage (collision broad and narrow phase, constraint making and
 projection, the solver with noslip) and the mean contacts and constraint rows per step.
 ``--compare PRESET`` judges the same grasps with the exact geometry and with the collision
-preset (``SimOptions.preset``), one grasp after the other in one process so that both see the
-same load, and prints the verdict agreement, both success rates and the speed ratio.
+preset (``SimOptions.preset``), one grasp after the other in the same process so that both see
+the same load (``--workers`` processes share the grasps out), and prints the verdict
+agreement, both success rates, the speed ratio and which grasps disagree.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ import time
 
 import mujoco
 import numpy as np
+from tqdm import tqdm
 
 from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.parallel import Backend, TaskFailed, run_tasks
 from eval.derive import derive_stages
 from eval.judge import judge_grasp
 from eval.protocols import DIRECTION_VECTORS, DIRECTIONS, ProtocolConfig
@@ -187,41 +190,70 @@ def run_timers(path: str, n: int = 16) -> dict:
     }
 
 
-def run_compare(path: str, preset: str, n: int | None = None) -> dict:
-    """Verdicts and time of ``preset`` against the exact geometry on the same grasps (stages
-    derived by the exact proximity model in both), judged one after the other per grasp."""
-    items = _subset(path, n)
+_COMPARE_SCENES: dict = {}
+
+
+def _compare_chunk(task) -> list[tuple[str, bool, bool, float, float]]:
+    """One scene's grasps judged with the exact geometry and with the preset, one after the
+    other per grasp: ``(grasp_id, exact success, preset success, exact s, preset s)``."""
+    preset, items = task
+    key = (preset, items[0].scene_key)
+    if key not in _COMPARE_SCENES:
+        pieces = load_convex_pieces(*items[0].scene_key)
+        exact = GraspScene(pieces, SimOptions.preset("exact", visual_meshes=False))
+        other = GraspScene(pieces, SimOptions.preset(preset, visual_meshes=False))
+        other._proximity = exact.proximity  # pre-check and stages from the exact geometry
+        _COMPARE_SCENES.clear()  # one object's scenes at a time: they hold its meshes
+        _COMPARE_SCENES[key] = (exact, other)
+    exact, other = _COMPARE_SCENES[key]
     config = ProtocolConfig("force")
-    exact_t = fast_t = 0.0
-    both = []
-    scenes: dict = {}
+    out = []
     for it in items:
-        if it.scene_key not in scenes:
-            pieces = load_convex_pieces(*it.scene_key)
-            exact = GraspScene(pieces, SimOptions.preset("exact", visual_meshes=False))
-            other = GraspScene(pieces, SimOptions.preset(preset, visual_meshes=False))
-            other._proximity = exact.proximity  # pre-check and stages from the exact geometry
-            scenes = {it.scene_key: (exact, other)}
-        exact, other = scenes[it.scene_key]
         t0 = time.perf_counter()
         a = judge_grasp(exact, it, config, metrics=())
         t1 = time.perf_counter()
         b = judge_grasp(other, it, config, metrics=())
         t2 = time.perf_counter()
-        exact_t += t1 - t0
-        fast_t += t2 - t1
-        both.append((bool(a["success"]), bool(b["success"])))
-    agree = sum(x == y for x, y in both)
+        out.append((it.grasp_id, bool(a["success"]), bool(b["success"]), t1 - t0, t2 - t1))
+    return out
+
+
+def run_compare(path: str, preset: str, n: int | None = None, workers: int = 1,
+                progress: bool = True) -> dict:  # fmt: skip
+    """Verdicts and time of ``preset`` against the exact geometry on the same grasps (stages
+    derived by the exact proximity model in both), judged one after the other per grasp, so
+    both see the same load; ``workers`` processes share the grasps out (chunks of one scene).
+    The verdicts do not depend on ``workers``; the seconds are summed over the workers."""
+    items = _subset(path, n)
+    tasks = [(preset, c) for c in chunks(items, 8)]
+    rows: list = []
+    bar = tqdm(total=len(items), desc=f"exact vs {preset}", unit="grasp", disable=not progress)
+    try:
+        for _, res in run_tasks(_compare_chunk, tasks, workers=max(1, min(workers, len(tasks))),
+                                backend=Backend("local")):  # fmt: skip
+            if isinstance(res, TaskFailed):
+                raise RuntimeError(f"a comparison worker was lost: {res}")
+            rows.extend(res)
+            bar.update(len(res))
+    finally:
+        bar.close()
+    rows.sort(key=lambda r: r[0])
+    exact_t = sum(r[3] for r in rows)
+    fast_t = sum(r[4] for r in rows)
+    differ = [r for r in rows if r[1] != r[2]]
     return {
-        "grasps": len(both),
+        "grasps": len(rows),
         "preset": preset,
-        "agreement": agree / max(len(both), 1),
-        "disagreeing": len(both) - agree,
-        "success_exact": float(np.mean([x for x, _ in both])),
-        f"success_{preset}": float(np.mean([y for _, y in both])),
+        "workers": workers,
+        "agreement": (len(rows) - len(differ)) / max(len(rows), 1),
+        "disagreeing": len(differ),
+        "success_exact": float(np.mean([r[1] for r in rows])),
+        f"success_{preset}": float(np.mean([r[2] for r in rows])),
         "exact_seconds": exact_t,
         f"{preset}_seconds": fast_t,
         "speed_ratio": exact_t / max(fast_t, 1e-9),
+        # which grasps: (id, exact verdict, preset verdict), to look at one by one
+        "disagreements": [{"grasp_id": r[0], "exact": r[1], preset: r[2]} for r in differ],
     }
 
 
@@ -242,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.timers:
         out = run_timers(args.grasps, args.n)
     elif args.compare:
-        out = run_compare(args.grasps, args.compare, args.n)
+        out = run_compare(args.grasps, args.compare, args.n, args.workers)
     else:
         out = run_benchmark(args.grasps, args.n, args.workers, args.protocol)
     print(json.dumps(out, indent=2))

@@ -261,3 +261,22 @@ def test_ray_without_a_free_cpu_is_an_error_not_a_wait(ray_instance, monkeypatch
 class _Holder:
     def ready(self) -> bool:
         return True
+
+
+def test_the_preset_comparison_gives_the_same_verdicts_on_two_workers(dexgraspnet_table, tmp_path):
+    """``python -m eval.bench --compare fast`` shares the grasps out over workers: the same
+    verdicts, agreement and list of disagreeing grasps as one process."""
+    from dexter_lm.grasp.table import write_grasp_table
+    from eval.bench import run_compare
+
+    path = tmp_path / "dgn.parquet"
+    write_grasp_table(path, dexgraspnet_table)
+    one = run_compare(str(path), "fast", n=6, workers=1, progress=False)
+    two = run_compare(str(path), "fast", n=6, workers=2, progress=False)
+    assert one["grasps"] == two["grasps"] == 6
+    timing = ("exact_seconds", "fast_seconds", "speed_ratio", "workers")
+    assert {k: v for k, v in one.items() if k not in timing} == {
+        k: v for k, v in two.items() if k not in timing
+    }
+    assert one["disagreeing"] == len(one["disagreements"])
+    assert 0.0 <= one["success_exact"] <= 1.0
