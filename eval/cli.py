@@ -21,10 +21,10 @@ penetration as a separate flag). Grasps without pregrasp/squeeze get them from o
 rule (eval/derive.py). Writes DIR/eval_info.json, DIR/summary.md, PNG plots and, with
 --render K, renders of K grasps. Re-running with the same DIR skips grasps already judged.
 
---collision fast judges on cheaper contacts (one contact point per convex pair, hulls of at
-most 32 vertices): faster, but a few verdicts differ from the exact geometry (docs/scale.md has
-the agreement); the default, exact, is what every published figure uses. --backend ray runs
-the workers as Ray actors, here or on a cluster (--address).
+--collision fast judges on cheaper contacts (one contact point per convex pair): faster, but a
+few verdicts differ from the exact geometry (docs/scale.md has the agreement); the default,
+exact, is what every published figure uses. --backend ray runs the workers as Ray actors, here
+or on a cluster (--address).
 
 Examples:
   dexter eval grasps.parquet --protocol force --workers 2 --out runs/eval_force
@@ -84,7 +84,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("exact", "fast"),
         default="exact",
         help="collision geometry: exact (default, the published figures) or fast (one contact "
-        "per convex pair, hulls capped at 32 vertices; some verdicts differ, docs/scale.md)",
+        "per convex pair; some verdicts differ, docs/scale.md)",
     )
     add_backend_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")

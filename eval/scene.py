@@ -70,8 +70,9 @@ class SimOptions:
     @classmethod
     def preset(cls, name: str, **kwargs) -> SimOptions:
         """``exact`` (the default geometry and contacts) or ``fast`` (one contact point per
-        convex pair, hulls capped at 32 vertices): the collision presets of ``dexter eval
-        --collision``; their verdict agreement and speed are measured in docs/scale.md."""
+        convex pair; the hulls stay whole, since capping them changes more verdicts than it
+        saves time): the collision presets of ``dexter eval --collision``; their verdict
+        agreement and speed are measured in docs/scale.md."""
         if name not in COLLISION_PRESETS:
             raise ValueError(f"collision: must be one of {sorted(COLLISION_PRESETS)}, got {name!r}")
         return cls(**COLLISION_PRESETS[name], **kwargs)
@@ -79,7 +80,7 @@ class SimOptions:
 
 COLLISION_PRESETS: dict[str, dict] = {
     "exact": {},
-    "fast": {"multiccd": False, "max_hull_vertices": 32},
+    "fast": {"multiccd": False},
 }
 
 

@@ -128,7 +128,7 @@ def test_closing_many_poses_at_once_equals_closing_each(proximity):
 
 def test_collision_presets_compile_what_they_say():
     exact = GraspScene(cylinder_pieces(), SimOptions.preset("exact", visual_meshes=False))
-    fast = GraspScene(cylinder_pieces(sides=64), SimOptions.preset("fast", visual_meshes=False))
+    fast = GraspScene(cylinder_pieces(), SimOptions.preset("fast", visual_meshes=False))
     multiccd = mujoco.mjtDisableBit.mjDSBL_MULTICCD
     assert not exact.model.opt.disableflags & multiccd
     assert fast.model.opt.disableflags & multiccd
@@ -136,8 +136,11 @@ def test_collision_presets_compile_what_they_say():
     def hull_vertices(model):  # the convex hull MuJoCo collides: its graph's vertex count
         return [int(model.mesh_graph[a]) for a in model.mesh_graphadr]
 
-    assert hull_vertices(exact.model) == [64, 64]
-    assert hull_vertices(fast.model) == [32, 32]  # 128-vertex prisms capped
+    assert hull_vertices(exact.model) == hull_vertices(fast.model) == [64, 64]
+    capped = GraspScene(
+        cylinder_pieces(sides=64), SimOptions(max_hull_vertices=32, visual_meshes=False)
+    )
+    assert hull_vertices(capped.model) == [32, 32]  # 128-vertex prisms capped
     assert fast.model.opt.noslip_iterations == exact.model.opt.noslip_iterations == 2
     assert fast.model.opt.timestep == exact.model.opt.timestep == 0.004
     with pytest.raises(ValueError, match="collision: must be one of"):
