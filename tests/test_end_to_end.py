@@ -287,7 +287,11 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     text = doc.read_text()
     assert "old" not in text and text.endswith("after\n")
     row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
-    assert "| solved29, bin label sigma 1, position dropout 0, contact patches 8 | 6 |" in row, row
+    # the tiny config's 8 visual tokens differ from the default size's, so the design says so
+    design = (
+        "solved29, bin label sigma 1, position dropout 0, num visual tokens 8, contact patches 8"
+    )
+    assert f"| {design} | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
     assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
     assert row.endswith(" of 1 (T 0 / 0) |"), row
