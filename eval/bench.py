@@ -45,10 +45,15 @@ from eval.scene import GraspScene, SimOptions
 _SCENES: dict = {}
 
 
-def _scene(key):
-    if key not in _SCENES:
-        _SCENES[key] = GraspScene(load_convex_pieces(*key), SimOptions(visual_meshes=False))
-    return _SCENES[key]
+def _scene(key, preset: str = "exact") -> GraspScene:
+    """A worker's scene of one object under a collision preset, built once; the scenes of one
+    object are kept at a time (they hold its meshes, and the tasks come an object at a time)."""
+    if (key, preset) not in _SCENES:
+        if any(k != key for k, _ in _SCENES):
+            _SCENES.clear()
+        options = SimOptions.preset(preset, visual_meshes=False)
+        _SCENES[key, preset] = GraspScene(load_convex_pieces(*key), options)
+    return _SCENES[key, preset]
 
 
 def _bare_rest(task) -> float:
@@ -161,12 +166,9 @@ def run_timers(path: str, n: int = 16) -> dict:
     mujoco.set_mjcb_time(time.perf_counter)  # timers count only with a clock installed
     totals = dict.fromkeys(TIMERS, 0.0)
     grasps = steps = contacts = rows = 0
-    scenes: dict = {}
     try:
         for it in _subset(path, n):
-            if it.scene_key not in scenes:
-                scenes = {it.scene_key: _scene(it.scene_key)}
-            scene = scenes[it.scene_key]
+            scene = _scene(it.scene_key)
             # the scene's data is reset when its protocol starts, so after the verdict its
             # timers hold that grasp's simulation alone
             verdict = judge_grasp(scene, it, ProtocolConfig("force"), metrics=())
@@ -190,22 +192,12 @@ def run_timers(path: str, n: int = 16) -> dict:
     }
 
 
-_COMPARE_SCENES: dict = {}
-
-
 def _compare_chunk(task) -> list[tuple[str, bool, bool, float, float]]:
     """One scene's grasps judged with the exact geometry and with the preset, one after the
     other per grasp: ``(grasp_id, exact success, preset success, exact s, preset s)``."""
     preset, items = task
-    key = (preset, items[0].scene_key)
-    if key not in _COMPARE_SCENES:
-        pieces = load_convex_pieces(*items[0].scene_key)
-        exact = GraspScene(pieces, SimOptions.preset("exact", visual_meshes=False))
-        other = GraspScene(pieces, SimOptions.preset(preset, visual_meshes=False))
-        other._proximity = exact.proximity  # pre-check and stages from the exact geometry
-        _COMPARE_SCENES.clear()  # one object's scenes at a time: they hold its meshes
-        _COMPARE_SCENES[key] = (exact, other)
-    exact, other = _COMPARE_SCENES[key]
+    exact, other = _scene(items[0].scene_key), _scene(items[0].scene_key, preset)
+    other._proximity = exact.proximity  # pre-check and stages from the exact geometry
     config = ProtocolConfig("force")
     out = []
     for it in items:
