@@ -147,3 +147,45 @@ def test_refinement_over_forked_workers_gives_the_same_grasps():
     assert one.stats["refine"]["polished"] >= 1  # polish ran in the workers too
     with pytest.raises(ValueError, match="workers"):
         GraspRefiner(workers=0)
+
+
+def test_the_kept_pair_list_finds_the_pairs_a_search_at_every_step_finds():
+    # a walk of the joints in steps as large as the fit's (about its joint learning rate):
+    # the Verlet list gives the same pairs, in the same order, as a KD-tree search each step
+    from dexter_lm.refinement.hand import ClosePairs
+
+    hand = RefineHand(32)
+    rng = np.random.default_rng(0)
+    q = np.zeros((6, 29))
+    q[:, 3] = 1.0
+    lo, hi = hand.lower.numpy(), hand.upper.numpy()
+    q[:, 7:] = rng.uniform(lo, hi, (6, 22))
+    pairs = ClosePairs(hand, 0.004, 0.006)
+    found = 0
+    for _ in range(60):
+        q[:, 7:] = np.clip(q[:, 7:] + rng.normal(0, 0.02, (6, 22)), lo, hi)
+        local = hand.surface.world_points(q, hand.kin).numpy()
+        want = hand.close_pairs(local, 0.004)
+        got = pairs(local)
+        assert all(torch.equal(g, w) for g, w in zip(got, want, strict=True))
+        found += len(want[0])
+    assert found > 0  # the walk did bring fingers within the margin
+    assert pairs.searches < 6 * 60  # and the list was searched less often than every step
+    with pytest.raises(ValueError, match="skin"):
+        ClosePairs(hand, 0.004, 0.0)
+
+
+def test_the_fit_with_the_kept_pair_list_is_the_fit_with_a_search_every_step():
+    pieces = cylinder_pieces()
+    import trimesh
+
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(v, f) for v, f in pieces])
+    cloud = np.asarray(trimesh.sample.sample_surface(mesh, 3000, seed=0)[0])
+    q = np.stack([WRAP_QPOS, WRAP_QPOS])
+    q[1, :3] += [0.01, 0.0, -0.01]
+    q[1, 7:] += 0.3  # fingers curled further: they press into each other
+    kept, _ = GraspRefiner(RefineConfig(steps=60)).refine(q, cloud, seed=0)
+    each, _ = GraspRefiner(RefineConfig(steps=60, self_skin=0.0)).refine(q, cloud, seed=0)
+    assert np.array_equal(kept, each)
+    with pytest.raises(ValueError, match="self_skin"):
+        RefineConfig(self_skin=-1.0)

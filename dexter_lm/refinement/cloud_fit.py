@@ -11,6 +11,7 @@ argmin, so the energy is the same), cached on a voxel grid (:mod:`.nearest`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import partial
 
 import numpy as np
 import torch
@@ -20,7 +21,7 @@ from dexter_lm.grasp.rotation import matrix_to_quat
 from dexter_lm.hand.names import CONTACT_LINKS, check_link
 from dexter_lm.refinement.config import RefineConfig
 from dexter_lm.refinement.geometry import axis_angle_matrix, estimate_normals
-from dexter_lm.refinement.hand import RefineHand
+from dexter_lm.refinement.hand import ClosePairs, RefineHand
 from dexter_lm.refinement.nearest import CloudNearest
 from dexter_lm.refinement.rigid_start import rigid_start
 
@@ -108,11 +109,17 @@ def cloud_fit(
     ident = torch.zeros(B, POSE_DIM, dtype=torch.float64)
     ident[:, 3] = 1.0
     K = hand.points_per_link  # the surface samples are L blocks of K, one block per link
+    if cfg.self_skin > 0:
+        close_pairs = ClosePairs(hand, cfg.self_margin, cfg.self_skin)
+    else:
+        close_pairs = partial(hand.close_pairs, margin=cfg.self_margin)
+    palm_frame = {}
 
     def points_and_sd():
         qp = ident.clone()
         qp[:, 7:] = q
         local = hand.surface.world_points(qp, hand.kin)  # (B, P, 3) palm frame
+        palm_frame["points"] = local.detach().numpy()
         R = axis_angle_matrix(rot) @ R0
         pts = local @ R.transpose(1, 2) + t[:, None, :]
         if cfg.inner_fraction > 0:
@@ -159,7 +166,9 @@ def cloud_fit(
         e_contact = (torch.where(has_point, link_pt, 0.0) * weight).sum(1)
         e_pen = torch.relu(-sd - cfg.penetration_tolerance).sum(1)
         e_pen = e_pen + torch.relu(-sd_in - cfg.penetration_tolerance).sum(1)
-        bb, ii, jj = hand.close_pairs(pts.detach().numpy(), cfg.self_margin)
+        # distances within the hand are the same in the palm's frame, where only the
+        # joints move the points (what the pair list's skin has to cover)
+        bb, ii, jj = close_pairs(palm_frame["points"])
         gap = (pts[bb, ii] - pts[bb, jj]).norm(dim=-1)
         e_self = torch.zeros(B, dtype=pts.dtype).index_add(0, bb, torch.relu(cfg.self_margin - gap))
         e_self = e_self / 2

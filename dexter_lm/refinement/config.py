@@ -26,6 +26,10 @@ class RefineConfig:
     w_self: float = 10.0
     w_prior: float = 0.05
     self_margin: float = 0.004  # m between points of different fingers
+    # m: the fit's self-penetration pairs are searched this much beyond the margin and kept
+    # until a point has moved half of it (the same pairs, without a search at every step;
+    # 0: search at every step)
+    self_skin: float = 0.006
     touch_radius: float = 0.02  # m: w/o contacts, links this close count as contacts
     cloud_points: int = 4096  # subsample of the object cloud used for distances
     # m: the cloud's signed distance is coarse (nearest point and its normal), so this much
@@ -92,6 +96,8 @@ class RefineConfig:
             if getattr(self, name) > 1:
                 got = getattr(self, name)
                 raise ValueError(f"RefineConfig.{name}: must be <= 1, got {got}")
+        if self.self_skin < 0:
+            raise ValueError(f"RefineConfig.self_skin: must be >= 0, got {self.self_skin}")
         if self.link_thickness_min > self.link_thickness_max:
             raise ValueError(
                 f"RefineConfig.link_thickness_min: {self.link_thickness_min} exceeds "
