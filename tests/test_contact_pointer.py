@@ -8,7 +8,7 @@ import torch
 from test_model import N_VIS, PAD_ID, VOCAB, tiny_config
 
 from dexter_lm.modeling import DexterForGraspGeneration
-from dexter_lm.modeling.contact_pointer import pointer_state
+from dexter_lm.modeling.contact_pointer import pointer_state, written_contacts
 
 LINKS = list(range(20, 26))
 POS = list(range(30, 46))  # 16 bins over [-0.1, 0.1] per axis: 12.5 mm each
@@ -144,6 +144,32 @@ def test_written_contacts_and_what_each_row_sees():
         near_a = model(input_ids=sequence([20, 32, 36, 38, 21]), points=pts).logits[0, -1]
         near_b = model(input_ids=sequence([20, 40, 30, 38, 21]), points=pts).logits[0, -1]
     assert not torch.allclose(near_a, near_b, atol=1e-3)
+
+
+def test_the_contact_tracker_sees_what_a_rescan_sees_at_every_step():
+    # decoding keeps the written contacts up to date token by token; at each step it must
+    # give what scanning the whole sequence gives, rows of a batch apart, a prompt's own
+    # contacts (a retrieved grasp) included
+    model = pointer_model(relative=True)
+    ptr = model.pointer
+    rows = torch.tensor([
+        [7, 20, 33, 34, 35, 21, 22, 37, 38, 39, 50, 20, 31, 32],
+        [20, 33, 21, 34, 35, 36, 22, 23, 40, 41, 42, 7, 21, 30],
+    ])  # fmt: skip
+    start = 5
+    tracker = ptr.tracker(rows[:, :start])
+    for t in range(start, rows.shape[1] + 1):
+        window = rows[:, :t]
+        got = ptr.contacts(window, 1, tracker)
+        want = ptr.contacts(window, 1)
+        assert all(torch.equal(g, w) for g, w in zip(got, want, strict=True)), t
+        assert torch.equal(tracker.written()[1], written_contacts(window, ptr.pos_lookup,
+                                                                  ptr.is_link)[1])  # fmt: skip
+        if t < rows.shape[1]:
+            tracker.step(rows[:, t])
+    assert [len(f) for f in tracker.found] == [2, 2]
+    with pytest.raises(ValueError, match="tracker"):
+        ptr.contacts(rows[:, :3], 1, tracker)
 
 
 def test_gradient_reaches_the_pointer():

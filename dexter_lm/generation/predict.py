@@ -267,6 +267,7 @@ def _sample(
         if pointer is not None:  # the pointer reads the tokens so far; its memory per row
             window = torch.tensor([prompt + head] * b, dtype=torch.long, device=device)
             memory = tuple(m.repeat_interleave(b, dim=0) for m in prompt_memory)
+            written = pointer.tracker(window) if pointer.relative else None
         steps: list[torch.Tensor] = []  # (b,) sampled ids per step
         ended = torch.zeros(b, dtype=torch.bool)
         tail: list[int] = []
@@ -312,7 +313,8 @@ def _sample(
                 pointer_kw = {"pointer_memory": memory,
                               "pointer_state": pointer.state(window[:, -3:])[:, -1:]}  # fmt: skip
                 if pointer.relative:
-                    pointer_kw["pointer_contacts"] = pointer.contacts(window, 1)
+                    written.step(tok)
+                    pointer_kw["pointer_contacts"] = pointer.contacts(window, 1, written)
             logits = model(input_ids=tok[:, None].to(device), cache=cache, use_cache=True,
                            **numeric, **pointer_kw).logits  # fmt: skip
             logits = logits[:, -1]

@@ -92,6 +92,54 @@ def written_contacts(
     return bins, end
 
 
+class WrittenContactTracker:
+    """:func:`written_contacts` kept up to date one token at a time, for decoding: a contact is
+    a link token followed by three position bins, and no two such runs overlap (a bin is not a
+    link), so each new token completes at most the contact whose link came three tokens
+    before, and the sequence is scanned once instead of at every step."""
+
+    def __init__(self, ids: torch.Tensor, pos_lookup: torch.Tensor, is_link: torch.Tensor):
+        self.pos_lookup, self.is_link = pos_lookup, is_link
+        bins, end = written_contacts(ids, pos_lookup, is_link)
+        self.found: list[list[tuple[list[int], int]]] = [
+            [(b.tolist(), int(e)) for b, e in zip(bins[i], end[i], strict=True) if e >= 0]
+            for i in range(len(ids))
+        ]
+        pad = torch.full((len(ids), 3), -1, dtype=torch.long, device=ids.device)
+        self.last = torch.cat([pad, ids.long()], dim=1)[:, -3:]  # the three tokens before
+        self.length = ids.shape[1]
+        self._written: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def step(self, tok: torch.Tensor) -> None:
+        """Append one token per row (B,)."""
+        tok = tok.long().to(self.last.device)
+        run = torch.cat([self.last, tok[:, None]], dim=1)  # (B, 4)
+        bins = self.pos_lookup[run[:, 1:].clamp(min=0)]
+        done = (run[:, 0] >= 0) & self.is_link[run[:, 0].clamp(min=0)] & (bins >= 0).all(1)
+        done &= (run[:, 1:] >= 0).all(1)
+        for i in done.nonzero()[:, 0].tolist():
+            self.found[i].append((bins[i].tolist(), self.length))
+            self._written = None
+        self.last = run[:, 1:]
+        self.length += 1
+
+    def written(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """What :func:`written_contacts` gives for the whole sequence so far."""
+        if self._written is None:
+            self._written = self._tensors()
+        return self._written
+
+    def _tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        n = max(1, max(len(r) for r in self.found))
+        bins = torch.zeros((len(self.found), n, 3), dtype=torch.long, device=self.last.device)
+        end = torch.full((len(self.found), n), -1, dtype=torch.long, device=self.last.device)
+        for i, found in enumerate(self.found):
+            for j, (b, e) in enumerate(found):
+                bins[i, j] = torch.tensor(b)
+                end[i, j] = e
+        return bins, end
+
+
 class ContactPointer(nn.Module):
     """Mixes the LM's position-bin distribution with one copied from the input points."""
 
@@ -155,15 +203,29 @@ class ContactPointer(nn.Module):
     def state(self, ids: torch.Tensor) -> torch.Tensor:
         return pointer_state(ids, self.pos_lookup, self.is_link)
 
-    def contacts(self, ids: torch.Tensor, rows: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def contacts(
+        self, ids: torch.Tensor, rows: int, tracker: WrittenContactTracker | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """What the last ``rows`` positions of ``ids`` (B, N, the whole sequence so far) see of
         the contacts written before them: (B, K, 3) points (bin centres, metres) and a
-        (B, rows, K) mask, true where the contact's last bin is at or before the position."""
-        bins, end = written_contacts(ids, self.pos_lookup, self.is_link)
+        (B, rows, K) mask, true where the contact's last bin is at or before the position.
+        ``tracker`` (:meth:`tracker`, stepped with every token of ``ids`` after the first
+        ones it was made from) answers without scanning ``ids`` again."""
+        if tracker is not None:
+            if tracker.length != ids.shape[1]:
+                raise ValueError(f"contact pointer: the tracker has seen {tracker.length} "
+                                 f"tokens, the sequence has {ids.shape[1]}")  # fmt: skip
+            bins, end = tracker.written()
+        else:
+            bins, end = written_contacts(ids, self.pos_lookup, self.is_link)
         xyz = torch.stack([self.centres[a][bins[..., a]] for a in range(3)], dim=-1)
         t = torch.arange(ids.shape[1] - rows, ids.shape[1], device=ids.device)
         mask = (end[:, None, :] >= 0) & (end[:, None, :] <= t[None, :, None])
         return xyz, mask
+
+    def tracker(self, ids: torch.Tensor) -> WrittenContactTracker:
+        """A :class:`WrittenContactTracker` of the sequence ``ids`` (B, N) so far."""
+        return WrittenContactTracker(ids, self.pos_lookup, self.is_link)
 
     def memory(
         self, points: torch.Tensor, centres: torch.Tensor, visual_hidden: torch.Tensor
