@@ -183,7 +183,7 @@ def test_the_fit_with_the_kept_pair_list_is_the_fit_with_a_search_every_step():
     cloud = np.asarray(trimesh.sample.sample_surface(mesh, 3000, seed=0)[0])
     q = np.stack([WRAP_QPOS, WRAP_QPOS])
     q[1, :3] += [0.01, 0.0, -0.01]
-    q[1, 7:] += 0.3  # fingers curled further: they press into each other
+    q[1, 7:] += 0.3  # fingers curled further, so the two fits start apart
     kept, _ = GraspRefiner(RefineConfig(steps=60)).refine(q, cloud, seed=0)
     each, _ = GraspRefiner(RefineConfig(steps=60, self_skin=0.0)).refine(q, cloud, seed=0)
     assert np.array_equal(kept, each)

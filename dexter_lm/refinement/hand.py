@@ -75,8 +75,8 @@ class ClosePairs:
     """:meth:`RefineHand.close_pairs` over the steps of a fit, without a KD-tree per pose and
     step (a Verlet list): each pose's candidate pairs are searched within ``margin + skin`` and
     kept until some point of that pose has moved more than ``skin / 2`` since, so every pair
-    now closer than ``margin`` is still among them; the pairs returned are those closer than
-    ``margin`` now, the same pairs in the same order as :meth:`RefineHand.close_pairs`.
+    now within ``margin`` is still among them; the pairs returned are those within ``margin``
+    now, the same pairs in the same order as :meth:`RefineHand.close_pairs`.
 
     Points are given in the palm's frame: a move of the whole hand changes no distance between
     its points, so only the joints' motion uses up the skin."""
