@@ -172,6 +172,68 @@ def test_the_contact_tracker_sees_what_a_rescan_sees_at_every_step():
         ptr.contacts(rows[:, :3], 1, tracker)
 
 
+def test_the_loss_skips_the_copy_only_where_no_label_counts():
+    # training mixes the copy in only at rows whose next label counts; a retrieved example's
+    # contacts in the prompt (no labels) then cost nothing, and the loss and its gradient are
+    # those of the full mixture
+    model = pointer_model(seed=2, relative=True)
+    torch.nn.init.normal_(model.pointer.rel.weight, std=3.0)
+    pts = two_clusters()
+    ids = sequence([20, 33, 34, 35, 21, 40, 41, 42, 50, 22, 36, 37, 38, 23, 44, 30, 31])
+    labels = ids.clone()
+    labels[:, : ids.shape[1] - 8] = -100  # the answer is the last 8 tokens
+    out = model(input_ids=ids, points=pts, labels=labels)
+    full = model(input_ids=ids, points=pts).logits
+    want = torch.nn.functional.cross_entropy(
+        full[:, :-1].float().reshape(-1, full.shape[-1]), labels[:, 1:].reshape(-1),
+        ignore_index=-100,
+    )  # fmt: skip
+    assert torch.allclose(out.loss, want, atol=1e-6)
+    g_skip = torch.autograd.grad(out.loss, model.pointer.rel.weight)[0]
+    g_full = torch.autograd.grad(want, model.pointer.rel.weight)[0]
+    assert torch.allclose(g_skip, g_full, atol=1e-6) and g_full.abs().sum() > 0
+    # the rows before the answer are the LM's own there, the answer's rows the mixture
+    n0 = ids.shape[1] - 9
+    assert torch.allclose(out.logits[:, n0:], full[:, n0:], atol=1e-6)
+    assert not torch.allclose(out.logits[:, :n0], full[:, :n0], atol=1e-3)
+
+
+def _relative_score_per_row(ptr, h, p, contacts, b_idx, t_idx):
+    # the relative score as its definition reads: every row's features from every contact
+    # it has seen, summed, dotted with the row's weights
+    xyz, mask = contacts
+    c = xyz[b_idx].float()
+    seen = mask[b_idx, t_idx].float()
+    feats = torch.zeros(*p.shape[:2], len(ptr.rbf_mu))
+    for j in range(c.shape[1]):
+        d = (p - c[:, j, None]).norm(dim=-1)
+        rbf = torch.exp(-0.5 * ((d[..., None] - ptr.rbf_mu) / ptr.rbf_width) ** 2)
+        feats = feats + seen[:, j, None, None] * rbf
+    return torch.einsum("mpr,mr->mp", feats, ptr.rel(h))
+
+
+def test_the_relative_score_per_sequence_is_the_score_per_row():
+    model = pointer_model(seed=3, relative=True)
+    ptr = model.pointer
+    torch.nn.init.normal_(ptr.rel.weight, std=3.0)
+    g = torch.Generator().manual_seed(0)
+    ids = torch.tensor([
+        [7, 20, 33, 34, 35, 21, 40, 41, 42, 22, 36, 37, 38, 23, 44],
+        [20, 30, 31, 32, 7, 21, 45, 44, 43, 50, 22, 39, 38, 37, 24],
+        [7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 7, 20, 33],
+    ])  # fmt: skip
+    contacts = ptr.contacts(ids, ids.shape[1])
+    b_idx = torch.arange(3).repeat_interleave(ids.shape[1])
+    t_idx = torch.arange(ids.shape[1]).repeat(3)
+    pts = 0.1 * torch.randn(3, 50, 3, generator=g)
+    h = torch.randn(len(b_idx), 32, generator=g)
+    got = ptr._relative_score(h, pts[b_idx], contacts, b_idx, t_idx)
+    want = _relative_score_per_row(ptr, h, pts[b_idx], contacts, b_idx, t_idx)
+    assert torch.allclose(got, want, atol=1e-5)
+    assert want.abs().max() > 0.1  # the contacts do move the scores
+    assert torch.all(got[b_idx == 2] == 0)  # a row that has seen no contact scores nothing
+
+
 def test_gradient_reaches_the_pointer():
     model = pointer_model().train()
     ids = sequence([20, 33, 34, 35])

@@ -300,15 +300,24 @@ class ContactPointer(nn.Module):
 
     def _relative_score(self, h, p, contacts, b_idx, t_idx) -> torch.Tensor:
         """(M, P): each point's distances to the contacts each row has seen, as radial basis
-        features summed over those contacts, dotted with weights read off the row's state."""
+        features summed over those contacts, dotted with weights read off the row's state.
+
+        The features depend on the sequence, not the row, so they are computed once per
+        sequence and contact (B·K·P·R, not M·K·P·R, exponentials): the rows of one sequence
+        see prefixes of the same contacts, and a row's score is its seen-mask and weights
+        against them, one matrix product per sequence."""
         xyz, mask = contacts
-        c = xyz[b_idx].float()  # (M, K, 3)
         seen = mask[b_idx, t_idx].float()  # (M, K)
-        feats = torch.zeros(*p.shape[:2], len(self.rbf_mu), device=p.device)
-        for j in range(c.shape[1]):
-            if not bool(seen[:, j].any()):
+        w = self.rel(h)  # (M, R)
+        score = torch.zeros(p.shape[:2], device=p.device, dtype=w.dtype)
+        for b in torch.unique(b_idx).tolist():
+            rows = (b_idx == b).nonzero()[:, 0]
+            cols = seen[rows].any(0).nonzero()[:, 0]  # contacts some row of b has seen
+            if len(cols) == 0:
                 continue
-            d = (p - c[:, j, None]).norm(dim=-1)  # (M, P)
+            pts = p[rows[0]]  # (P, 3): every row of b reads the same points
+            d = (pts[:, None, :] - xyz[b, cols].float()[None]).norm(dim=-1)  # (P, K')
             rbf = torch.exp(-0.5 * ((d[..., None] - self.rbf_mu) / self.rbf_width) ** 2)
-            feats = feats + seen[:, j, None, None] * rbf
-        return torch.einsum("mpr,mr->mp", feats, self.rel(h))
+            a = seen[rows][:, cols, None] * w[rows][:, None, :]  # (M_b, K', R)
+            score[rows] = a.reshape(len(rows), -1) @ rbf.reshape(len(pts), -1).T
+        return score

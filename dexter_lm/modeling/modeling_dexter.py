@@ -26,7 +26,7 @@ from transformers.cache_utils import Cache
 from transformers.utils import ModelOutput
 
 from dexter_lm.modeling.configuration_dexter import DexterConfig, DexterPointEncoderConfig
-from dexter_lm.modeling.contact_pointer import ContactPointer
+from dexter_lm.modeling.contact_pointer import NO_AXIS, ContactPointer
 from dexter_lm.modeling.point_encoder import build_point_encoder
 from dexter_lm.modeling.prefix_mask import prefix_attention_mask
 
@@ -206,6 +206,8 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
         (B, N, H) already encoded by :meth:`encode_points`; ``labels`` (B, L), -100 = no loss.
 
         The loss is next-token cross-entropy: ``logits[:, t]`` predicts ``labels[:, t + 1]``.
+        With ``labels``, the contact pointer mixes its copy in only at rows whose next label
+        counts (the loss is the same; the other rows' logits are the LM's own).
 
         With the contact pointer, the chunk that reads ``points`` returns ``pointer_memory``;
         later chunks (decoding with a cache) pass it back with ``pointer_state`` (B, L, 3), the
@@ -277,6 +279,14 @@ class DexterForGraspGeneration(DexterPreTrainedModel, GenerationMixin):
                 if not whole:
                     raise ValueError("forward: a later decoding chunk needs its pointer_contacts")
                 pointer_contacts = self.pointer.contacts(input_ids, input_ids.shape[1])
+            if labels is not None:
+                # a row whose next token carries no loss (the prompt, a retrieved example's
+                # contacts in it) needs no copy: the loss is the same without one
+                scored = F.pad(labels[:, 1:] != -100, (0, 1), value=False)
+                pointer_state = pointer_state.clone()
+                pointer_state[..., 0] = torch.where(
+                    scored.to(pointer_state.device), pointer_state[..., 0], NO_AXIS
+                )
         if labels is None and logits_to_keep:
             hidden = hidden[:, -logits_to_keep:]
             if pointer_state is not None:
