@@ -44,8 +44,9 @@ def test_train_resume_generate(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["grasps"] == 5 and report["parsed"] == 5
     assert report["refine"]["settled"] is False  # a point cloud: fitted, not settled
-    # the totals count refinement too; the sampling's own rate is the faster
-    assert report["total_seconds"] >= report["seconds"] + report["refine_seconds"] - 1e-3
+    # the totals count refinement too; the sampling's own rate is the faster (each figure is
+    # rounded to 1 ms on its own, so the sum of two may exceed the total by 1 ms and a hair)
+    assert report["total_seconds"] >= report["seconds"] + report["refine_seconds"] - 1.5e-3
     assert 0 < report["total_grasps_per_s"] <= report["grasps_per_s"]
     from dexter_lm.grasp.table import read_grasp_table
 
