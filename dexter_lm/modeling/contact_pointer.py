@@ -82,9 +82,14 @@ def written_contacts(
                     continue
             k += 1
         rows.append(found)
+    return _contact_tensors(rows, ids.device)
+
+
+def _contact_tensors(rows: list[list[tuple[list[int], int]]], device) -> tuple:
+    """Each row's (bins, last index) contacts → padded (B, K, 3) bins and (B, K) ends (-1)."""
     n = max(1, max(len(r) for r in rows))
-    bins = torch.zeros((len(rows), n, 3), dtype=torch.long, device=ids.device)
-    end = torch.full((len(rows), n), -1, dtype=torch.long, device=ids.device)
+    bins = torch.zeros((len(rows), n, 3), dtype=torch.long, device=device)
+    end = torch.full((len(rows), n), -1, dtype=torch.long, device=device)
     for i, found in enumerate(rows):
         for j, (b, e) in enumerate(found):
             bins[i, j] = torch.tensor(b)
@@ -126,18 +131,8 @@ class WrittenContactTracker:
     def written(self) -> tuple[torch.Tensor, torch.Tensor]:
         """What :func:`written_contacts` gives for the whole sequence so far."""
         if self._written is None:
-            self._written = self._tensors()
+            self._written = _contact_tensors(self.found, self.last.device)
         return self._written
-
-    def _tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        n = max(1, max(len(r) for r in self.found))
-        bins = torch.zeros((len(self.found), n, 3), dtype=torch.long, device=self.last.device)
-        end = torch.full((len(self.found), n), -1, dtype=torch.long, device=self.last.device)
-        for i, found in enumerate(self.found):
-            for j, (b, e) in enumerate(found):
-                bins[i, j] = torch.tensor(b)
-                end[i, j] = e
-        return bins, end
 
 
 class ContactPointer(nn.Module):

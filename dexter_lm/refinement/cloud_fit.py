@@ -113,13 +113,11 @@ def cloud_fit(
         close_pairs = ClosePairs(hand, cfg.self_margin, cfg.self_skin)
     else:
         close_pairs = partial(hand.close_pairs, margin=cfg.self_margin)
-    palm_frame = {}
 
     def points_and_sd():
         qp = ident.clone()
         qp[:, 7:] = q
         local = hand.surface.world_points(qp, hand.kin)  # (B, P, 3) palm frame
-        palm_frame["points"] = local.detach().numpy()
         R = axis_angle_matrix(rot) @ R0
         pts = local @ R.transpose(1, 2) + t[:, None, :]
         if cfg.inner_fraction > 0:
@@ -141,11 +139,11 @@ def cloud_fit(
         # a point far from the cloud is outside whatever its normal says
         sd = torch.where(dist > cfg.outside_distance, dist, sd)
         npts = pts.shape[1]
-        return pts, sd[:, :npts], sd[:, npts:]
+        return pts, sd[:, :npts], sd[:, npts:], local
 
     if contacts is None:
         with torch.no_grad():
-            _, sd, _ = points_and_sd()
+            _, sd, _, _ = points_and_sd()
             per_link = sd.abs().view(B, L, K).amin(2)
             want = per_link < cfg.touch_radius
 
@@ -157,7 +155,7 @@ def cloud_fit(
         else:
             ramp = 1.0
         opt.zero_grad()
-        pts, sd, sd_in = points_and_sd()
+        pts, sd, sd_in, local = points_and_sd()
         # touch: each wanted link's closest point onto the surface
         link_sd = sd.abs().view(B, L, K).amin(2)  # (B, L)
         e_touch = (link_sd * want).sum(1)
@@ -168,7 +166,7 @@ def cloud_fit(
         e_pen = e_pen + torch.relu(-sd_in - cfg.penetration_tolerance).sum(1)
         # distances within the hand are the same in the palm's frame, where only the
         # joints move the points (what the pair list's skin has to cover)
-        bb, ii, jj = close_pairs(palm_frame["points"])
+        bb, ii, jj = close_pairs(local.detach().numpy())
         gap = (pts[bb, ii] - pts[bb, jj]).norm(dim=-1)
         e_self = torch.zeros(B, dtype=pts.dtype).index_add(0, bb, torch.relu(cfg.self_margin - gap))
         e_self = e_self / 2
@@ -185,7 +183,7 @@ def cloud_fit(
         with torch.no_grad():
             q.clamp_(hand.lower, hand.upper)
     with torch.no_grad():
-        pts, sd, sd_in = points_and_sd()
+        pts, sd, sd_in, _ = points_and_sd()
         sd = torch.cat([sd, sd_in], dim=1)
         R = axis_angle_matrix(rot) @ R0
         quat = torch.as_tensor(matrix_to_quat(R.numpy()))

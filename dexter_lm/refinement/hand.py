@@ -43,9 +43,9 @@ class RefineHand:
     def close_pairs(self, pts: np.ndarray, margin: float):
         """(b, i, j) of hand points on different fingers closer than ``margin``, both orders,
         sorted (only these few pairs need a graph)."""
-        return _index(_both_orders([self._row_pairs(p, margin) for p in pts]))
+        return _index(_both_orders([self.row_pairs(p, margin) for p in pts]))
 
-    def _row_pairs(self, p: np.ndarray, radius: float) -> np.ndarray:
+    def row_pairs(self, p: np.ndarray, radius: float) -> np.ndarray:
         """(M, 2) pairs i < j of one pose's points on different fingers within ``radius``."""
         pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
         return pairs[self.cross_finger[pairs[:, 0], pairs[:, 1]]].reshape(-1, 2)
@@ -101,7 +101,7 @@ class ClosePairs:
             stale = np.flatnonzero(moved > self.skin / 2)
         for b in stale:
             self._ref[b] = local[b]
-            self._rows[b] = self.hand._row_pairs(local[b], self.margin + self.skin)
+            self._rows[b] = self.hand.row_pairs(local[b], self.margin + self.skin)
             self.searches += 1
         if len(stale):
             self._cands = _both_orders(self._rows)
