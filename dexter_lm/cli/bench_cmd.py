@@ -27,9 +27,22 @@ JSON object: for each figure its value and the same-run ratio its issue names.
 Evaluation and contacts run on the real DexGraspNet sample when ../shared/data is there
 (--dexgraspnet DIR to point elsewhere); otherwise they are skipped with the reason.
 The machine's load average is printed too: shared machines make absolute rates noisy.
+
+With --docs FILE the figures also go into FILE's table (between its two marker comments,
+docs/benchmarks.md), one row per benchmark that ran, each with its load average and date; the
+rows of benchmarks left out by --only are kept from their own runs.
+
+  dexter bench --docs docs/benchmarks.md
+  dexter bench --only refinement --docs docs/benchmarks.md
 """
 
-TARGETS = {"generation": 30.0, "evaluation": 10.0, "contacts": 1000.0, "synthesis": 2.0}
+TARGETS = {
+    "generation": 30.0,
+    "refinement": 4.0,
+    "evaluation": 10.0,
+    "contacts": 1000.0,
+    "synthesis": 2.0,
+}
 BENCHMARKS = ("generation", "training", "refinement", "evaluation", "contacts", "synthesis")
 
 
@@ -41,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--only", nargs="*", metavar="NAME", help=f"run only these ({', '.join(BENCHMARKS)})"
     )
     parser.add_argument("--eval-grasps", type=int, default=24)
+    parser.add_argument(
+        "--docs", type=Path, default=None, metavar="FILE",
+        help="also write the figures into FILE's marked table (docs/benchmarks.md)",
+    )  # fmt: skip
 
 
 def _dexgraspnet_dir(arg: Path | None) -> Path | None:
@@ -90,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if args.dexgraspnet is not None and not (args.dexgraspnet / "dataset").is_dir():
         raise ValueError(f"--dexgraspnet: {str(args.dexgraspnet)!r} has no dataset/ folder")
+    if args.docs is not None:
+        from dexter_lm.cli.bench_docs import check_docs
+
+        check_docs(args.docs)  # before minutes of benchmarks, not after
     # each benchmark's heavy imports (torch, transformers, MuJoCo) only when it runs
     from transformers.utils import logging as hf_logging
 
@@ -137,4 +158,9 @@ def run(args: argparse.Namespace) -> int:
             out["synthesis"] = _synthesis(args.workers, tmp)
     json.dump(out, sys.stdout, indent=1, default=float)
     print()
+    if args.docs is not None:
+        from dexter_lm.cli.bench_docs import write_docs
+
+        write_docs(args.docs, out, TARGETS, BENCHMARKS)
+        print(f"wrote the figures into {args.docs}", file=sys.stderr)
     return 0
