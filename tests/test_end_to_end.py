@@ -39,8 +39,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 # what the seeded tiny run yields (configs/data_tiny.yaml, configs/tiny.yaml, seed 0)
 SYNTH_VALIDATED = 7
 # method → force-protocol success of the demo's 8 grasps: a model trained for six steps places
-# no grasp that holds, refined or not
-DEMO_SUCCESS = {"model": 0.0, "model + refine": 0.0, "model + refine + rank": 0.0}
+# no grasp that holds; refinement, which sees the object, makes one of them hold
+DEMO_SUCCESS = {"model": 0.0, "model + refine": 0.125, "model + refine + rank": 0.125}
 RESULTS_METHODS = {
     "model", "model + refine", "model + refine + rank", "w/o ER", "w/o ER + refine",
     "w/o ER + refine + rank", "retrieval", "retrieval + rank", "retrieval + refine",

@@ -14,7 +14,9 @@ import numpy as np
 @dataclass(frozen=True)
 class RefineConfig:
     # -- cloud fit (cloud_fit.py) -------------------------------------------------------------
-    steps: int = 200
+    # Adam steps of the fit: fewer leave more of the penetration and contacts to settle;
+    # chosen on seen_val with the refined success of one sample per row (docs/refinement.md)
+    steps: int = 120
     points_per_link: int = 32  # hand surface samples per link
     lr_translation: float = 2e-3  # m per step (Adam)
     lr_rotation: float = 1e-2  # rad per step
