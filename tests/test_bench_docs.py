@@ -46,3 +46,19 @@ def test_bench_docs_refuses_a_page_without_markers_first(tmp_path, capsys):
     assert doc.read_text(encoding="utf-8") == "# no table here\n"
     assert main(["bench", "--only", "synthesis", "--docs", str(tmp_path / "gone.md")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_bench_docs_keeps_figures_a_skipped_benchmark_cannot_replace(tmp_path, capsys):
+    from dexter_lm.cli.bench_cmd import BENCHMARKS, TARGETS
+    from dexter_lm.cli.bench_docs import write_docs
+
+    old_eval = "| `evaluation` | 4.7 grasps/s | overhead ratio 0.86 | – | | 0.48 | 2026-01-01 |"
+    doc = tmp_path / "bench.md"
+    doc.write_text(f"{TABLE_BEGIN}\n{old_eval}\n{TABLE_END}\n", encoding="utf-8")
+    skipped = {"skipped": "no DexGraspNet sample (../shared/data/dexgraspnet)"}
+    out = {"load_average_1min": 0.5, "evaluation": skipped, "contacts": skipped}
+    write_docs(doc, out, TARGETS, BENCHMARKS, date="2026-02-02")
+    rows = [r for r in doc.read_text(encoding="utf-8").splitlines() if r.startswith("| `")]
+    # the old evaluation row stays; contacts, which had none, says why it has no figures
+    assert rows == [old_eval, "| `contacts` | skipped: no DexGraspNet sample "
+                    "(../shared/data/dexgraspnet) | – | – |  | 0.50 | 2026-02-02 |"]  # fmt: skip

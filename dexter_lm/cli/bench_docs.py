@@ -1,7 +1,7 @@
 """The figures table of ``dexter bench --docs FILE``: one row per benchmark that ran, written
 between two marker comments of a docs page, so the page's figures come from a run, never typed
-by hand. Rows of benchmarks that did not run (``--only``) are kept as they were, each with the
-load average and date of its own run."""
+by hand. Rows of benchmarks that did not run (``--only``, or skipped for want of the DexGraspNet
+sample) are kept as they were, each with the load average and date of its own run."""
 
 from __future__ import annotations
 
@@ -111,6 +111,10 @@ def write_docs(path: Path, out: dict, targets: dict[str, float], order: tuple[st
     """Rewrite the figures table of ``path``: this run's rows, and the earlier rows of the
     benchmarks it did not run, in ``order``."""
     check_docs(path)
-    rows = {**_old_rows(path), **figure_rows(out, targets, order, date)}
+    old = _old_rows(path)
+    new = figure_rows(out, targets, order, date)
+    # a benchmark skipped here (no DexGraspNet sample) keeps the figures of a run that had it
+    skipped = {n for n in new if "skipped" in out[n] and n in old}
+    rows = {**old, **{n: r for n, r in new.items() if n not in skipped}}
     body = "".join(rows[n] + "\n" for n in order if n in rows)
     replace_marked_block(path, TABLE_BEGIN, TABLE_END, HEADER + body)
