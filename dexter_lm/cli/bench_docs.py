@@ -8,7 +8,7 @@ from __future__ import annotations
 import datetime
 from pathlib import Path
 
-from dexter_lm.cli.headline import replace_marked_block
+from dexter_lm.cli.headline import check_markers, replace_marked_block
 
 TABLE_BEGIN = "<!-- dexter bench: figures (written by `dexter bench --docs`) -->"
 TABLE_END = "<!-- end of dexter bench figures -->"
@@ -98,12 +98,7 @@ def _old_rows(path: Path) -> dict[str, str]:
 
 def check_docs(path: Path) -> None:
     """Raise before any benchmark runs if ``path`` cannot take the table."""
-    if not path.is_file():
-        raise ValueError(f"--docs: {str(path)!r} not found")
-    text = path.read_text(encoding="utf-8")
-    if TABLE_BEGIN not in text or TABLE_END not in text.split(TABLE_BEGIN, 1)[-1]:
-        raise ValueError(f"--docs: {str(path)!r} has no figures markers ({TABLE_BEGIN!r} "
-                         f"followed by {TABLE_END!r})")  # fmt: skip
+    check_markers(path, TABLE_BEGIN, TABLE_END, "--docs", "figures")
 
 
 def write_docs(path: Path, out: dict, targets: dict[str, float], order: tuple[str, ...],

@@ -10,15 +10,21 @@ HEADLINE_BEGIN = "<!-- dexter results: headline (written by `dexter results --re
 HEADLINE_END = "<!-- end of headline -->"
 
 
-def check_headline_markers(path: Path) -> str:
-    """The text of ``path``; a ``ValueError`` naming it when it lacks the two markers."""
+def check_markers(path: Path, begin: str, end: str, option: str, what: str) -> str:
+    """The text of ``path``; a ``ValueError`` naming ``option`` and the file when it is missing
+    or lacks the ``begin`` marker followed by the ``end`` one (``what`` names the block)."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"--readme: {str(path)!r} not found")
+        raise ValueError(f"{option}: {str(path)!r} not found")
     text = path.read_text(encoding="utf-8")
-    if HEADLINE_BEGIN not in text or HEADLINE_END not in text:
-        raise ValueError(f"--readme: {str(path)!r} has no headline markers ({HEADLINE_BEGIN!r})")
+    if begin not in text or end not in text.split(begin, 1)[1]:
+        raise ValueError(f"{option}: {str(path)!r} has no {what} markers ({begin!r} … {end!r})")
     return text
+
+
+def check_headline_markers(path: Path) -> str:
+    """The text of ``path``; a ``ValueError`` naming it when it lacks the two markers."""
+    return check_markers(path, HEADLINE_BEGIN, HEADLINE_END, "--readme", "headline")
 
 
 def replace_marked_block(path: Path, begin: str, end: str, block: str) -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from dexter_lm.cli.headline import replace_marked_block
+from dexter_lm.cli.headline import check_markers, replace_marked_block
 
 TABLE_BEGIN = "<!-- dexter probe: ablation (written by `dexter probe --compare ... --docs`) -->"
 TABLE_END = "<!-- end of ablation -->"
@@ -132,11 +132,7 @@ def write_table(doc: Path, table: str, keep: bool = False) -> None:
     block's rows of other probes stay, before the new ones (a probe's rows are replaced when it
     is tabulated again): probes whose JSON is gone keep their rows."""
     doc = Path(doc)
-    if not doc.is_file():
-        raise ValueError(f"--docs: {str(doc)!r} not found")
-    text = doc.read_text(encoding="utf-8")
-    if TABLE_BEGIN not in text or TABLE_END not in text:
-        raise ValueError(f"--docs: {str(doc)!r} has no ablation markers ({TABLE_BEGIN!r})")
+    text = check_markers(doc, TABLE_BEGIN, TABLE_END, "--docs", "ablation")
     if keep:
         old = text.split(TABLE_BEGIN, 1)[1].split(TABLE_END, 1)[0].splitlines()
         head, new_rows = table.splitlines()[:2], table.splitlines()[2:]

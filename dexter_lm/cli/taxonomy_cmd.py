@@ -102,12 +102,9 @@ def check_arguments(args: argparse.Namespace) -> None:
         args.out, "--out", {"--data": args.data}, writes=("taxonomy.json", "summary.md")
     )
     if args.docs is not None:
-        if not args.docs.is_file():
-            raise ValueError(f"--docs: {str(args.docs)!r} not found")
-        text = args.docs.read_text(encoding="utf-8")
-        if DOCS_BEGIN not in text or DOCS_END not in text:
-            raise ValueError(f"--docs: {str(args.docs)!r} has no taxonomy markers "
-                             f"({DOCS_BEGIN!r} … {DOCS_END!r})")  # fmt: skip
+        from dexter_lm.cli.headline import check_markers
+
+        check_markers(args.docs, DOCS_BEGIN, DOCS_END, "--docs", "taxonomy")
 
 
 def _table(rows, objects, qpos, grasp_types, source: str):
