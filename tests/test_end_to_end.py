@@ -281,11 +281,11 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     doc = tmp_path / "model.md"
     from dexter_lm.cli.probe_table import TABLE_BEGIN, TABLE_END
 
-    doc.write_text(f"# page\n\n{TABLE_BEGIN}\nold\n{TABLE_END}\n\nafter\n")
+    doc.write_text(f"# page\n\n{TABLE_BEGIN}\nSTALE\n{TABLE_END}\n\nafter\n")
     capsys.readouterr()
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc)]) == 0
     text = doc.read_text()
-    assert "old" not in text and text.endswith("after\n")
+    assert "STALE" not in text and text.endswith("after\n")
     row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
     # the tiny config's 8 visual tokens differ from the default size's, so the design says so
     design = (
@@ -294,14 +294,33 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert f"| {design} | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row
     assert f"| {tf['palm_translation_mm_uncorrected_median']:.1f} / " in row
+    # the solve alone's grasps judged too: the layout's ceiling on the sampled rows
+    # the teacher-forced answers judged: the model's action tokens with the reference contacts
+    assert tf["success"] in (0.0, 0.5, 1.0) and f"| {100 * tf['success']:.0f} % of 2 |" in row
+    held = sampled["success_uncorrected"]
+    assert held in (0.0, 1.0) and f", holds {100 * held:.0f} % |" in row
     assert row.endswith(" of 1 (T 0 / 0) |"), row
     # --keep: the rows of probes not given stay, those given are replaced, not repeated
-    old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 8
+    old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 9
     doc.write_text(text.replace(row, f"{old_row}\n{row}"))
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc),
                  "--keep"]) == 0  # fmt: skip
     rows = [line for line in doc.read_text().splitlines() if line.startswith("| probe_")]
     assert rows == [old_row, row]
+    # a row kept from a table with fewer columns gets "–" in those it lacks, the rest in place
+    older = (
+        "| probe | design | steps | split | TF palm mm | TF rot deg | TF joints rad | "
+        "TF contact mm | solve alone mm / deg | nearest mm | nearest deg | raw success |"
+    )
+    doc.write_text(f"{TABLE_BEGIN}\n{older}\n|---|\n| probe_gone | d | 10 | seen_val | 1 | 2 "
+                   f"| 3 | 4 | 5 / 6 | 7 | 8 | 0 % of 24 |\n{TABLE_END}\n")  # fmt: skip
+    assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc),
+                 "--keep"]) == 0  # fmt: skip
+    rows = [line for line in doc.read_text().splitlines() if line.startswith("| probe_")]
+    assert rows == [
+        "| probe_gone | d | 10 | seen_val | 1 | 2 | 3 | 4 | – | 5 / 6 | 7 | 8 | 0 % of 24 |",
+        row,
+    ]
     capsys.readouterr()
     assert main(["probe", "--compare", str(out / "probe.json"), "--keep"]) == 2
     assert "--keep" in capsys.readouterr().err
@@ -310,6 +329,21 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs",
                  str(tmp_path / "plain.md")]) == 2  # fmt: skip
     assert "no ablation markers" in capsys.readouterr().err
+    # --samples: several raw samples per row, all judged, the share of them reported
+    many = tmp_path / "probe_many"
+    assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                 str(many), "--splits", split, "--rows", "1", "--tf-rows", "2",
+                 "--workers", "1", "--samples", "3"]) == 0  # fmt: skip
+    got = json.loads((many / "probe.json").read_text())["splits"][split]["sampled"]
+    judged = (many / split / "raw" / "results_force.jsonl").read_text().splitlines()
+    assert got["n"] == 1 and got["samples"] == 3 and len(judged) == 3
+    assert round(3 * got["success_raw"]) == sum(json.loads(j)["success"] for j in judged)
+    assert main(["probe", "--compare", str(many / "probe.json"), "--docs", str(doc)]) == 0
+    row = next(line for line in doc.read_text().splitlines() if line.startswith("| probe_many"))
+    assert row.endswith(" of 1 × 3 (T 0 / 0) |"), row
+    assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                 str(many), "--samples", "0"]) == 2  # fmt: skip
+    assert "--samples" in capsys.readouterr().err
 
 
 @pytest.mark.slow

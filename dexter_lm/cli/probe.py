@@ -58,8 +58,10 @@ def _contacts(row) -> list[tuple[str, np.ndarray]]:
     return [(c["link"], np.asarray(c["point"], np.float64)) for c in (row["contacts"] or [])]
 
 
-def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
-    """Errors of the model's most likely answer tokens with the reference answer in context."""
+def teacher_forced(model, processor, rows, objects, batch: int = 16) -> tuple[dict, np.ndarray]:
+    """Errors of the model's most likely answer tokens with the reference answer in context,
+    and (N, 29) the grasps those tokens decode to (the reference's contacts and patches, the
+    model's action bins)."""
     pos_ids = set(processor.ids.pos_bins)
     act_ids = set(processor.ids.action_bins)
     patch_ids = set(processor.ids.patches)
@@ -68,6 +70,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
     patch_index = torch.tensor(list(processor.ids.patches), dtype=torch.long)
     t_err, r_err, j_err, c_err, patch_hit = [], [], [], [], []
     floor_t, floor_r = [], []
+    decoded = []
     rng = np.random.default_rng(0)
     for start in range(0, len(rows), batch):
         chunk = rows[start : start + batch]
@@ -111,6 +114,7 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
                 elif tok in patch_ids:  # the reference patch stays in context
                     patch_hit.append(int(patch_pick[k, i - 1]) == tok)
             g = processor.decode(mixed[start_answer:], ex["centre"])
+            decoded.append(g.action)
             ref = np.asarray(r["grasp"], np.float64)
             t_err.append(np.linalg.norm(g.action[:3] - ref[:3]))
             r_err.append(float(np.degrees(rotation_angle_between(g.action[3:7], ref[3:7]))))
@@ -141,14 +145,13 @@ def teacher_forced(model, processor, rows, objects, batch: int = 16) -> dict:
         "contact_position_mm_median": 1e3 * float(np.median(c_err)) if c_err else None,
         **({"patch_accuracy": float(np.mean(patch_hit))} if patch_hit else {}),
         **floor,
-    }
+    }, np.asarray(decoded)
 
 
-def uncorrected_errors(processor, rows, centres) -> tuple[list[float], list[float]]:
-    """Palm translation (m) and rotation (deg) errors of the anchored solve alone: each row's
-    reference contacts (none for a model without contacts, whose answers carry none) and
-    joints, in the frame centred on ``centres`` (the examples' own), the written correction set
-    to none."""
+def uncorrected_grasps(processor, rows, centres) -> np.ndarray:
+    """(N, 29) object-frame grasps of the anchored solve alone: each row's reference contacts
+    (none for a model without contacts, whose answers carry none), patches and joints, in the
+    frame centred on ``centres`` (the examples' own), the written correction set to none."""
     enc = processor.anchored
     actions = np.asarray([r["grasp"] for r in rows], np.float64)
     actions[:, :3] -= np.asarray(centres)
@@ -160,6 +163,14 @@ def uncorrected_errors(processor, rows, centres) -> tuple[list[float], list[floa
     solved = enc.decode(
         enc.without_correction(enc.encode(actions, contacts, patches)), contacts, patches
     )
+    solved[:, :3] += np.asarray(centres)
+    return solved
+
+
+def uncorrected_errors(processor, rows, centres) -> tuple[list[float], list[float]]:
+    """Palm translation (m) and rotation (deg) errors of :func:`uncorrected_grasps`."""
+    solved = uncorrected_grasps(processor, rows, centres)
+    actions = np.asarray([r["grasp"] for r in rows], np.float64)
     t = np.linalg.norm(solved[:, :3] - actions[:, :3], axis=1)
     r = np.degrees(rotation_angle_between(solved[:, 3:7], actions[:, 3:7]))
     return [float(x) for x in t], [float(x) for x in r]
@@ -189,10 +200,10 @@ def raw_options(
 def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
     seed: int = 0, action_temperature: float | None = NUMERIC_TEMPERATURE,
-    position_temperature: float | None = NUMERIC_TEMPERATURE,
+    position_temperature: float | None = NUMERIC_TEMPERATURE, samples: int = 1,
 ) -> dict:  # fmt: skip
-    """One sample per row: errors to the nearest reference grasp of its object; force success
-    raw (and refined)."""
+    """``samples`` raw samples per row (one refined): errors to the nearest reference grasp of
+    its object; force success raw (the share of every row's samples) and refined."""
     refiner = GraspRefiner() if refine else None
     cache: dict[str, GraspObject] = {}
     for r in rows:  # built once here, so that forked workers inherit them
@@ -209,48 +220,70 @@ def sampled(
         # the raw column is the unrefined path (its own numeric temperatures); the refined one
         # refines samples drawn as a refined run draws them
         opts = raw_options(seed + i, action_temperature, position_temperature)
-        res = generate_grasps(model, processor, cache[oid], r["instruction"], None, opts)
+        res = generate_grasps(model, processor, cache[oid], r["instruction"], None,
+                              replace(opts, num_samples=samples))  # fmt: skip
         refined = None
         if refine:
             got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
                                   replace(opts, refine=True), refiner)  # fmt: skip
             refined = got.grasps.grasps.qpos[0]
-        return res.raw.grasps.qpos[0], refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
+        return res.raw.grasps.qpos, refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
 
     # every row has its own seed, so the rows may be shared out over forked workers
     done = fork_map(one, range(len(rows)), workers if refine else 1, "probe worker")
-    raw_q = [d[0] for d in done]
+    # every row's samples, row by row (a row whose samples did not all parse has fewer)
+    raw_rows = [i for i, d in enumerate(done) for _ in range(len(d[0]))]
+    raw_q = [q for d in done for q in d[0]]
     ref_q = [d[1] for d in done]
     parsed = sum(d[2] for d in done)
     sampled_n = sum(d[3] for d in done)
-    errs = [_nearest_errors(q, references[r["object_id"]]) for q, r in zip(raw_q, rows)]
+    errs = [_nearest_errors(q, references[rows[i]["object_id"]]) for q, i in zip(raw_q, raw_rows)]
     errs = np.asarray(errs)
     out_stats = {
         "n": len(rows),
+        "samples": samples,
         "parse_rate": parsed / max(sampled_n, 1),
         "nearest_translation_mm_median": 1e3 * float(np.median(errs[:, 0])),
         "nearest_rotation_deg_median": float(np.median(errs[:, 1])),
         "nearest_joints_rad_mean": float(np.mean(errs[:, 2])),
     }
-    variants = [("raw", raw_q)] + ([("refined", ref_q)] if refine else [])
-    for name, qs in variants:
-        table = GraspTable(
-            grasps=Grasp(np.asarray(qs)),
-            object_id=[r["object_id"] for r in rows],
-            object_path=[objects[r["object_id"]].mesh_path for r in rows],
-            object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-            grasp_id=[r["grasp_id"] for r in rows],
-            instruction=[r["instruction"] for r in rows],
-            source="dexter-lm",
-        )
-        info = evaluate_grasps(table, "force", workers=workers, out_dir=out / name,
-                               metrics=["penetration", "contact"])  # fmt: skip
-        a = info["aggregate"]
+    variants = [("raw", raw_q, raw_rows)]
+    if refine:
+        variants.append(("refined", ref_q, list(range(len(rows)))))
+    if processor.anchored is not None and processor.with_contacts:
+        # the layout's ceiling: each row's own answer decoded with no correction, what a model
+        # that wrote the reference's contacts, patches and joints would get without any
+        centres = [objects[r["object_id"]].points.astype(np.float64).mean(0) for r in rows]
+        alone = list(uncorrected_grasps(processor, rows, centres))
+        variants.append(("uncorrected", alone, list(range(len(rows)))))
+    for name, qs, at in variants:
+        a = judge(qs, [rows[i] for i in at], objects, out / name, workers)
         out_stats[f"success_{name}"] = a["success_rate"]
         out_stats[f"reasons_{name}"] = a.get("reasons")
         out_stats[f"contact_distance_mm_{name}"] = a.get("contact_distance_mm")
         out_stats[f"max_penetration_mm_{name}"] = a.get("max_penetration_mm")
     return out_stats
+
+
+def judge(qs, rows, objects, out: Path, workers: int) -> dict:
+    """The force protocol's aggregate for grasps ``qs``, ``rows[i]``'s object each; judged
+    grasps under ``out``. Rows that appear more than once (several samples of a row) are told
+    apart by their index; one grasp per row keeps the row's grasp_id."""
+    ids = [r["grasp_id"] for r in rows]
+    if len(set(ids)) < len(ids):
+        ids = [f"{g}/s{k}" for k, g in enumerate(ids)]
+    table = GraspTable(
+        grasps=Grasp(np.asarray(qs)),
+        object_id=[r["object_id"] for r in rows],
+        object_path=[objects[r["object_id"]].mesh_path for r in rows],
+        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
+        grasp_id=ids,
+        instruction=[r["instruction"] for r in rows],
+        source="dexter-lm",
+    )
+    info = evaluate_grasps(table, "force", workers=workers, out_dir=out,
+                           metrics=["penetration", "contact"])  # fmt: skip
+    return info["aggregate"]
 
 
 def run_probe(
@@ -266,6 +299,7 @@ def run_probe(
     seed: int = 0,
     action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE,
+    samples: int = 1,
 ) -> dict:
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
@@ -281,10 +315,16 @@ def run_probe(
         for oid, g in zip(ds["object_id"], ds["grasp"]):
             references.setdefault(oid, []).append(g)
         references = {k: np.asarray(v, np.float64) for k, v in references.items()}
-        tf = teacher_forced(model, processor, probe_rows(ds, tf_rows, seed), objects)
+        tf_rows_of = probe_rows(ds, tf_rows, seed)
+        tf, tf_q = teacher_forced(model, processor, tf_rows_of, objects)
+        # the teacher-forced answers judged too: how often the model's own action tokens hold
+        # when the contacts (and patches) are the reference's
+        held = judge(tf_q, tf_rows_of, objects, out / split / "teacher_forced", workers)
+        tf["success"] = held["success_rate"]
+        tf["reasons"] = held.get("reasons")
         smp = sampled(model, processor, probe_rows(ds, rows, seed), objects, references,
                       out / split, workers, refine, seed, action_temperature,
-                      position_temperature)  # fmt: skip
+                      position_temperature, samples)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
         print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
     result["seconds"] = time.perf_counter() - t0

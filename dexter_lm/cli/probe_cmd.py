@@ -13,9 +13,13 @@ unseen_obj), so that every change to the model is measured the same way before a
 
   teacher-forced  the reference answer in context, the most likely token at each position:
                   palm translation (mm), rotation (deg), joints (rad), contact positions (mm),
-                  and for a model with contact patches the share of patches named right
-  sampled         one sample per row: error to the nearest reference grasp of the object, and
-                  the raw force-protocol success of that sample (--refine: also refined)
+                  for a model with contact patches the share of patches named right, and the
+                  force-protocol success of those answers (reference contacts, model's actions)
+  sampled         one sample per row (--samples N: N raw samples per row): error to the
+                  nearest reference grasp of the object, and the raw force-protocol success,
+                  the share of all the samples (--refine: also one refined sample per row);
+                  for an anchored layout also the success of each row's reference contacts,
+                  patches and joints decoded with no correction (the layout's ceiling)
 
 Writes OUT/probe.json and the judged grasps under OUT/<split>/. The same --rows, --tf-rows and
 --seed pick the same rows for every model.
@@ -37,6 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--splits", default="seen_val,unseen_obj", help="comma-separated")
     parser.add_argument("--rows", type=int, default=24, help="sampled rows per split")
     parser.add_argument("--tf-rows", type=int, default=64, help="teacher-forced rows per split")
+    parser.add_argument(
+        "--samples", type=int, default=1,
+        help="raw samples per sampled row (1); the raw success is the share of them all, "
+        "steadier than one sample a row when designs are compared",
+    )  # fmt: skip
     parser.add_argument(
         "--workers",
         type=int,
@@ -85,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--docs: only with --compare")
     if args.data is None or args.out is None:
         raise ValueError("--data and --out are required (or --compare PROBE_JSON ...)")
-    for name in ("rows", "tf_rows", "workers"):
+    for name in ("rows", "tf_rows", "workers", "samples"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
     if not args.data.is_dir():
@@ -98,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
     result = run_probe(
         args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
-        workers=args.workers, refine=args.refine, seed=args.seed,
+        workers=args.workers, refine=args.refine, seed=args.seed, samples=args.samples,
         **temperature_options(args),
     )  # fmt: skip
     atomic_write_json(args.out / "probe.json", result)

@@ -87,11 +87,15 @@ def _mm(v) -> str:
     return "–" if v is None else f"{v:.1f}"
 
 
-def _floor(tf: dict) -> str:
-    """The uncorrected solve's palm errors (anchored layouts; probes before it: –)."""
+def _floor(tf: dict, sm: dict) -> str:
+    """The uncorrected solve's palm errors (anchored layouts; probes before it: –), and the
+    force success of its grasps on the sampled rows where the probe judged them."""
     t = tf.get("palm_translation_mm_uncorrected_median")
     r = tf.get("palm_rotation_deg_uncorrected_median")
-    return "–" if t is None or r is None else f"{t:.1f} / {r:.1f}"
+    if t is None or r is None:
+        return "–"
+    ok = sm.get("success_uncorrected")
+    return f"{t:.1f} / {r:.1f}" + ("" if ok is None else f", holds {100 * ok:.0f} %")
 
 
 def _numeric(probe: dict) -> str:
@@ -102,28 +106,36 @@ def _numeric(probe: dict) -> str:
     return "" if t == (1.0, 1.0) else f" (T {t[0]:g} / {t[1]:g})"
 
 
+COLUMNS = [
+    "probe", "design", "steps", "split", "TF palm mm", "TF rot deg", "TF joints rad",
+    "TF contact mm", "TF holds", "solve alone mm / deg, holds", "nearest mm", "nearest deg",
+    "raw success",
+]  # fmt: skip
+# columns of older tables under their names of today
+RENAMED = {"solve alone mm / deg": "solve alone mm / deg, holds"}
+
+
 def ablation_table(paths: list[Path]) -> str:
     """Markdown: one row per probe and split."""
-    lines = [
-        "| probe | design | steps | split | TF palm mm | TF rot deg | TF joints rad | "
-        "TF contact mm | solve alone mm / deg | nearest mm | nearest deg | raw success |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    lines = [_row(COLUMNS), _row(["---"] * len(COLUMNS))]
     for path in paths:
         data = _load(path)
         what, steps = design(data["model"])
         for split, s in data["splits"].items():
             tf, sm = s["teacher_forced"], s["sampled"]
             ok = sm.get("success_raw")
-            raw = "–" if ok is None else f"{100 * ok:.0f} % of {sm['n']}{_numeric(data)}"
-            lines.append(
-                f"| {Path(path).parent.name} | {what} | {steps or '?'} | {split} "
-                f"| {_mm(tf['palm_translation_mm_median'])} "
-                f"| {tf['palm_rotation_deg_median']:.1f} | {tf['joints_rad_mean']:.3f} "
-                f"| {_mm(tf.get('contact_position_mm_median'))} | {_floor(tf)} "
-                f"| {_mm(sm.get('nearest_translation_mm_median'))} "
-                f"| {_mm(sm.get('nearest_rotation_deg_median'))} | {raw} |"
-            )
+            per = sm.get("samples", 1)
+            n = f"{sm['n']} × {per}" if per > 1 else f"{sm['n']}"
+            raw = "–" if ok is None else f"{100 * ok:.0f} % of {n}{_numeric(data)}"
+            held = tf.get("success")
+            tf_held = "–" if held is None else f"{100 * held:.0f} % of {tf['n']}"
+            lines.append(_row([
+                Path(path).parent.name, what, steps or "?", split,
+                _mm(tf["palm_translation_mm_median"]), f"{tf['palm_rotation_deg_median']:.1f}",
+                f"{tf['joints_rad_mean']:.3f}", _mm(tf.get("contact_position_mm_median")),
+                tf_held, _floor(tf, sm), _mm(sm.get("nearest_translation_mm_median")),
+                _mm(sm.get("nearest_rotation_deg_median")), raw,
+            ]))  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -137,9 +149,26 @@ def write_table(doc: Path, table: str, keep: bool = False) -> None:
         old = text.split(TABLE_BEGIN, 1)[1].split(TABLE_END, 1)[0].splitlines()
         head, new_rows = table.splitlines()[:2], table.splitlines()[2:]
         names = {_probe_name(row) for row in new_rows}
-        kept = [row for row in old[2:] if row.startswith("| ") and _probe_name(row) not in names]
+        rows = [row for row in old if row.startswith("| ")]
+        header = _cells(rows[0]) if rows and _probe_name(rows[0]) == "probe" else COLUMNS
+        kept = [_recolumn(row, header) for row in rows if _probe_name(row) not in names | {"probe"}]
         table = "\n".join(head + kept + new_rows) + "\n"
     replace_marked_block(doc, TABLE_BEGIN, TABLE_END, table)
+
+
+def _row(cells) -> str:
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def _cells(row: str) -> list[str]:
+    return [c.strip() for c in row.strip().strip("|").split("|")]
+
+
+def _recolumn(row: str, header: list[str]) -> str:
+    """A kept row, written under a table of ``header``'s columns, in today's columns: a column
+    it was written without gets "–" (a figure its probe did not measure)."""
+    got = {RENAMED.get(h, h): c for h, c in zip(header, _cells(row))}
+    return _row([got.get(c, "–") for c in COLUMNS])
 
 
 def _probe_name(row: str) -> str:
