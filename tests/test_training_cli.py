@@ -118,3 +118,26 @@ def test_train_resume_generate(tmp_path, capsys):
     trimesh.util.concatenate([a, b]).export(tmp_path / "ell.obj")
     pieces = collision_mesh(tmp_path / "ell.obj", tmp_path / "g.parquet", decompose=True)
     assert pieces.name == "g.convex.obj" and len(load_convex_pieces(pieces)) == 2
+
+
+def test_probe_design_names_what_a_run_was_trained_with(tmp_path):
+    """The ablation table's design column, from a run config: options off their defaults, and
+    none of the contact options for a w/o-ER run, which has no contacts to point at or place."""
+    import yaml
+
+    from dexter_lm.cli.probe_table import design
+
+    cfg = {
+        "model": {"action_layout": "solved29", "contact_pointer": True, "contact_patches": 16},
+        "data": {"position_dropout": 0.0, "with_contacts": True},
+        "train": {"bin_label_sigma": 1.0, "steps": 900},
+    }
+    (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
+    assert design(tmp_path) == (
+        "solved29, bin label sigma 1, position dropout 0, contact pointer, contact patches 16",
+        900,
+    )
+    cfg["data"]["with_contacts"] = False
+    (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
+    assert design(tmp_path) == ("solved29, bin label sigma 1, position dropout 0, w/o ER", 900)
+    assert design(tmp_path / "missing") == ("?", None)

@@ -59,10 +59,10 @@ def design(model_dir: str | Path) -> tuple[str, int | str | None]:
             value = value or "dexter29"
         if value is None or value == off:
             continue
-        if key in ("contact_pointer", "pointer_relative") and not (
+        if key in ("contact_pointer", "pointer_relative", "contact_patches") and not (
             (cfg.get("data") or {}).get("with_contacts", True)
         ):
-            continue  # without contacts there is no pointer
+            continue  # without contacts there is no pointer and no patch
         if key == "action_layout":
             parts.append(str(value))
         elif key == "with_contacts":
