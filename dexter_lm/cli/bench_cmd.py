@@ -36,10 +36,10 @@ rows of benchmarks left out by --only are kept from their own runs.
   dexter bench --only refinement --docs docs/benchmarks.md
 """
 
+# the evaluation benchmark carries its own targets (eval.bench, the figures' "target")
 TARGETS = {
     "generation": 30.0,
     "refinement": 4.0,
-    "evaluation": 10.0,
     "contacts": 1000.0,
     "synthesis": 2.0,
 }
