@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from dexter_lm.dataset import load_grasp_dataset
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
@@ -229,8 +230,16 @@ def sampled(
             refined = got.grasps.grasps.qpos[0]
         return res.raw.grasps.qpos, refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
 
-    # every row has its own seed, so the rows may be shared out over forked workers
-    done = fork_map(one, range(len(rows)), workers if refine else 1, "probe worker")
+    # every row has its own seed, so the rows may be shared out over forked workers; a few
+    # rows at a time, so that the bar moves
+    n_proc = workers if refine else 1
+    done = []
+    bar = tqdm(total=len(rows), desc=f"{out.name}: sample", unit="row")
+    for start in range(0, len(rows), 2 * n_proc):
+        part = range(start, min(start + 2 * n_proc, len(rows)))
+        done += fork_map(one, part, n_proc, "probe worker")
+        bar.update(len(part))
+    bar.close()
     # every row's samples, row by row (a row whose samples did not all parse has fewer)
     raw_rows = [i for i, d in enumerate(done) for _ in range(len(d[0]))]
     raw_q = [q for d in done for q in d[0]]
@@ -281,7 +290,7 @@ def judge(qs, rows, objects, out: Path, workers: int) -> dict:
         instruction=[r["instruction"] for r in rows],
         source="dexter-lm",
     )
-    info = evaluate_grasps(table, "force", workers=workers, out_dir=out,
+    info = evaluate_grasps(table, "force", workers=workers, out_dir=out, progress=True,
                            metrics=["penetration", "contact"])  # fmt: skip
     return info["aggregate"]
 
