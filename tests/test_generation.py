@@ -142,6 +142,28 @@ def test_grammar_rules(tiny):
     assert bool(g.done.all())
 
 
+def test_grammar_actions_first(tiny):
+    """The actions-first order: the action block, then the contact block, then the end."""
+    _, p = tiny
+    ids, d = p.ids, p.grasp_tokenizer.action_dim
+    g = grammar(p, actions_first=True)
+    assert g.allowed()[0].nonzero()[:, 0].tolist() == [ids.action_start]
+    g.force([ids.action_start] + [ids.action_bins[5]] * d)
+    assert bool(g.actions_done.all()) and not bool(g.rest_forced.all())
+    g.force([ids.action_end])
+    assert g.allowed()[0].nonzero()[:, 0].tolist() == [ids.contact_start]
+    g.force([ids.contact_start, ids.links[0], *ids.pos_bins[:3]])
+    assert g.allowed()[0, ids.contact_end] and not g.allowed()[0, ids.action_start]
+    g.force([ids.contact_end])
+    assert bool(g.rest_forced.all()) and g.forced_rest == [ids.im_end]
+    g.force([ids.im_end])
+    assert bool(g.done.all())
+    # without contacts there is no contact block to put second: the plain action answer
+    w = grammar(p, with_contacts=False, actions_first=True)
+    w.force([ids.action_start] + [ids.action_bins[5]] * d + [ids.action_end])
+    assert w.allowed()[0].nonzero()[:, 0].tolist() == [ids.im_end]
+
+
 def test_max_contacts_caps_the_contact_section(tiny, cloud):
     model, processor = tiny
     pred = predict_grasps(

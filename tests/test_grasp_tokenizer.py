@@ -377,6 +377,32 @@ def test_encode_layout_of_tokens():
     assert prefix == ["<|contact_start|>", "<rh_palm>"]
 
 
+def test_actions_first_writes_the_action_block_first_and_round_trips(tmp_path):
+    first = GraspTokenizer(TOK.stats, SPEC, actions_first=True)
+    action = (TOK.stats.action_q01 + TOK.stats.action_q99) / 2
+    p = (TOK.stats.contact_min + TOK.stats.contact_max) / 2
+    contacts = [("rh_thdistal", p), ("rh_ffdistal", None)]
+    tokens = first.encode(action, contacts)
+    assert tokens[0] == "<|action_start|>" and tokens[30] == "<|action_end|>"
+    assert tokens[31] == "<|contact_start|>" and tokens[-1] == "<|contact_end|>"
+    # the same content as the contacts-first order, in the other order
+    plain = TOK.encode(action, contacts)
+    assert sorted(tokens) == sorted(plain) and tokens != plain
+    a, b = first.decode(tokens + ["<|im_end|>"]), TOK.decode(plain)
+    assert np.array_equal(a.action, b.action) and a.has_contact_block
+    assert [c[0] for c in a.contacts] == [c[0] for c in b.contacts]
+    assert np.array_equal(a.contacts[0][1], b.contacts[0][1]) and a.contacts[1][1] is None
+    assert TOK.decode(tokens).contacts[0][0] == "rh_thdistal"  # either order reads
+    with pytest.raises(ValueError, match="after <\\|contact_end\\|>"):
+        first.decode(tokens + ["<rh_palm>"])
+    with pytest.raises(ValueError, match="a link token or"):
+        first.decode(tokens[:-1])
+    first.save_pretrained(tmp_path)
+    assert GraspTokenizer.from_pretrained(tmp_path, SPEC).actions_first
+    TOK.save_pretrained(tmp_path / "plain")
+    assert not GraspTokenizer.from_pretrained(tmp_path / "plain", SPEC).actions_first
+
+
 def test_decode_allows_end_of_turn_tokens():
     tokens = TOK.encode(np.zeros(29), [("rh_palm", None)])
     decoded = TOK.decode(tokens + ["<|im_end|>", "<|endoftext|>", "<|endoftext|>"])

@@ -141,3 +141,54 @@ def test_probe_design_names_what_a_run_was_trained_with(tmp_path):
     (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
     assert design(tmp_path) == ("solved29, bin label sigma 1, position dropout 0, w/o ER", 900)
     assert design(tmp_path / "missing") == ("?", None)
+
+
+def test_an_actions_first_model_trains_samples_and_steers(tmp_path, capsys):
+    """model.actions_first: the answer's action block comes before its contacts, in training
+    and in sampling; steering still forces the contacts (after the free action block); the
+    tokenizer keeps the order through save and load."""
+    from dexter_lm.generation import load_model, predict_grasps
+    from dexter_lm.tokenizer.grasp_tokenizer import GraspTokenizer
+
+    data = make_synthetic_dataset(tmp_path / "data", 3, 6, 300, seed=4)
+    run = tmp_path / "run"
+    tiny = str(REPO / "configs" / "tiny.yaml")
+    assert main(["train", "--config", tiny, "--data", str(data), "--output-dir", str(run),
+                 "--no-progress", "train.steps=3", "model.actions_first=true",
+                 "model.action_layout=solved29", "data.position_dropout=0",
+                 "model.contact_patches=8"]) == 0  # fmt: skip
+    capsys.readouterr()
+    model, processor, _ = load_model(run)
+    gt = processor.grasp_tokenizer
+    assert gt.actions_first
+    assert GraspTokenizer.from_dict(gt.to_dict()).actions_first
+    ids = processor.ids
+    cloud = np.random.default_rng(0).normal(size=(400, 3)) * 0.03 + [0.1, 0.0, 0.0]
+    free = predict_grasps(model, processor, cloud, "hold the sphere", num_samples=4, seed=0)
+    assert free.stats["parsed"] == 4
+    for answer in free.token_ids:
+        a, c = answer.index(ids.action_start), answer.index(ids.contact_start)
+        assert a == 0 and c == gt.action_dim + 2 and answer[-1] == ids.im_end
+    steered = predict_grasps(model, processor, cloud, "hold the sphere", num_samples=3, seed=0,
+                             contacts=["rh_thdistal@0.1,0.0,0.03", "rh_ffdistal"])  # fmt: skip
+    assert steered.stats["parsed"] == 3
+    for contacts in steered.contacts:
+        assert [link for link, _ in contacts[:2]] == ["rh_thdistal", "rh_ffdistal"]
+        assert np.allclose(contacts[0][1], [0.1, 0.0, 0.03], atol=gt.position_bin_width().max())
+    assert (
+        main(
+            [
+                "train",
+                "--config",
+                tiny,
+                "--data",
+                str(data),
+                "--output-dir",
+                str(tmp_path / "bad"),
+                "--no-progress",
+                "model.actions_first=maybe",
+            ]
+        )
+        == 2
+    )
+    assert "model.actions_first" in capsys.readouterr().err

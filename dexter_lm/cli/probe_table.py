@@ -31,6 +31,7 @@ DESIGN_KEYS = (
     ("model", "pointer_relative", False),
     ("data", "grasp_type_prompt", 0.0),
     ("model", "contact_patches", 0),
+    ("model", "actions_first", False),
 )
 
 

@@ -4,7 +4,9 @@
     <|action_start|> <action_bin> × D <|action_end|> <|im_end|>
 
 (w/o-ER models: the action part only; ``<patch>`` only for a model with contact patches, whose
-``GrammarIds.patches`` are then its patch tokens: one follows every contact's position.)
+``GrammarIds.patches`` are then its patch tokens: one follows every contact's position.
+``actions_first``: the action block comes first and the contact block after it, then
+``<|im_end|>``.)
 ``allowed()`` gives, for every row of a batch, the set of
 tokens that keep the sequence parseable; masking the logits with it before sampling makes every
 sampled sequence parse, whatever the weights. ``require_positions=False`` also admits link-only
@@ -20,11 +22,13 @@ from transformers import LogitsProcessor
 
 from dexter_lm.modeling.processing_dexter import GrammarIds
 
-# states (PATCH: after a contact's position, in a model with contact patches)
+# states (PATCH: after a contact's position, in a model with contact patches; BEFORE_CONTACTS:
+# after the action block of an actions-first answer)
 START, CONTACTS, AFTER_LINK, POS1, POS2, AFTER_CONTACTS, ACTIONS, AFTER_ACTIONS, END_TURN, DONE = (
     range(10)
 )
 PATCH = 10
+BEFORE_CONTACTS = 11
 # token classes
 OTHER, C_START, C_END, A_START, A_END, LINK, POS, ACT, IM_END, PATCH_TOKEN = range(10)
 
@@ -43,9 +47,11 @@ class GraspGrammar:
         require_positions: bool = True,
         min_contacts: int = 1,
         max_contacts: int | None = None,
+        actions_first: bool = False,
         device: torch.device | str = "cpu",
     ) -> None:
         self.ids = ids
+        self.actions_first = bool(actions_first) and with_contacts
         self.vocab_size = int(vocab_size)
         self.action_dim = int(action_dim)
         self.with_contacts = with_contacts
@@ -87,9 +93,10 @@ class GraspGrammar:
 
         links, pos, acts = ids.links, ids.pos_bins, ids.action_bins
         after_link = mask(pos) if require_positions else mask(pos, links, [ids.contact_end])
+        first = ids.contact_start if with_contacts and not self.actions_first else ids.action_start
         self.state_masks = torch.stack(
             [
-                mask([ids.contact_start] if with_contacts else [ids.action_start]),  # START
+                mask([first]),  # START
                 mask(links, [ids.contact_end]),  # CONTACTS
                 after_link,  # AFTER_LINK
                 mask(pos),  # POS1
@@ -100,6 +107,7 @@ class GraspGrammar:
                 mask([ids.im_end]),  # END_TURN
                 mask([ids.pad]),  # DONE: padding until the batch finishes
                 mask(ids.patches),  # PATCH
+                mask([ids.contact_start]),  # BEFORE_CONTACTS
             ]
         ).to(self.device)
         self.reset(batch_size)
@@ -121,8 +129,26 @@ class GraspGrammar:
 
     @property
     def actions_done(self) -> torch.Tensor:
-        """(B,) bool: the last action bin is written (the rest of the answer is forced)."""
+        """(B,) bool: the last action bin is written (in a contacts-first answer, the rest of
+        the answer is then forced)."""
+        if self.actions_first:
+            return (self.state != START) & (self.state != ACTIONS)
         return (self.state == AFTER_ACTIONS) | (self.state == END_TURN) | (self.state == DONE)
+
+    @property
+    def rest_forced(self) -> torch.Tensor:
+        """(B,) bool: every token left is forced (:attr:`forced_rest`): the last action bin
+        is written, or in an actions-first answer the contact block is closed."""
+        if self.actions_first:
+            return (self.state == END_TURN) | (self.state == DONE)
+        return self.actions_done
+
+    @property
+    def forced_rest(self) -> list[int]:
+        """The tokens that end an answer once :attr:`rest_forced` holds for every row."""
+        if self.actions_first:
+            return [self.ids.im_end]
+        return [self.ids.action_end, self.ids.im_end]
 
     def allowed(self) -> torch.Tensor:
         """(B, V) bool: the tokens each row may take next."""
@@ -158,7 +184,7 @@ class GraspGrammar:
             self.n_contacts[rows] += 1
         new[is_link] = AFTER_LINK
         new[(c == C_START)] = CONTACTS
-        new[(c == C_END)] = AFTER_CONTACTS
+        new[(c == C_END)] = END_TURN if self.actions_first else AFTER_CONTACTS
         pos = c == POS
         new[pos & (s == AFTER_LINK)] = POS1
         new[pos & (s == POS1)] = POS2
@@ -168,7 +194,7 @@ class GraspGrammar:
         act = c == ACT
         self.n_actions[act] += 1
         new[act & (self.n_actions >= self.action_dim)] = AFTER_ACTIONS
-        new[c == A_END] = END_TURN
+        new[c == A_END] = BEFORE_CONTACTS if self.actions_first else END_TURN
         new[(c == IM_END) | (s == DONE)] = DONE
         self.state = new
 

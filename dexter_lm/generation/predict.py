@@ -85,10 +85,14 @@ def parse_contacts(
 def steering_schedule(
     processor: DexterProcessor, contacts: Sequence[tuple[str, np.ndarray | None]], centre
 ) -> list[int]:
-    """Token ids forced at the start of the answer; FREE marks slots the model samples."""
+    """Token ids forced at the start of the answer; FREE marks slots the model samples. An
+    actions-first answer writes its action block before the contacts: the model writes it
+    freely, and the steered contacts open the contact block after it."""
     gt = processor.grasp_tokenizer
     ids = processor.ids
     schedule = [ids.contact_start]
+    if gt.actions_first:
+        schedule = [ids.action_start] + [FREE] * gt.action_dim + [ids.action_end] + schedule
     centred = processor.centre_contacts(contacts, centre)
     seen: set[str] = set()
     for i, (link, xyz) in enumerate(centred):
@@ -259,6 +263,7 @@ def _sample(
             b,
             with_contacts=with_contacts,
             max_contacts=max_contacts,
+            actions_first=processor.grasp_tokenizer.actions_first,
             device="cpu",
         )
         grammar.force(head)
@@ -293,9 +298,9 @@ def _sample(
             steps.append(tok)
             if constrained:
                 grammar.step(tok)
-                if bool(grammar.actions_done.all()):
+                if bool(grammar.rest_forced.all()):
                     # the rest is forced: append it without running the model
-                    tail = [processor.ids.action_end, processor.ids.im_end]
+                    tail = grammar.forced_rest
                     break
             else:
                 ended |= tok == processor.ids.im_end

@@ -627,6 +627,7 @@ def fit_grasp_tokenizer(
     spec: TokenizerSpec | None = None,
     anchored_contacts: Sequence[Sequence[Contact]] | None = None,
     patches: LinkPatches | None = None,
+    actions_first: bool = False,
 ) -> GraspTokenizer:
     """Fit the statistics in the processor's centred frame.
 
@@ -635,7 +636,8 @@ def fit_grasp_tokenizer(
     anchored token ``layout``, ``anchored_contacts[i]`` are the (centred) contacts row i is
     written with (as training writes them, positions dropped alike), which its residual is
     measured from. ``patches``: the contact patches the answers write (their rotation solve
-    is then the point-to-point fit, with each training grasp's own patches).
+    is then the point-to-point fit, with each training grasp's own patches). ``actions_first``:
+    the answers write their action block before their contacts.
     """
     spec = spec if spec is not None else load_spec()
     a = np.array(actions, dtype=np.float64)
@@ -645,4 +647,5 @@ def fit_grasp_tokenizer(
         if anchored_contacts is None or len(anchored_contacts) != len(a):
             raise ValueError(f"anchored_contacts: layout {layout!r} needs each row's contacts")
         a = AnchoredEncoding(layout=layout, patches=patches).encode(a, anchored_contacts)
-    return GraspTokenizer.fit(a, p, layout, spec, 0 if patches is None else patches.count)
+    return GraspTokenizer.fit(a, p, layout, spec, 0 if patches is None else patches.count,
+                              actions_first)  # fmt: skip

@@ -16,7 +16,9 @@ Sequence grammar (token strings come from :mod:`dexter_lm.tokenizer.spec`)::
   dropout in training, link-only steering at generation);
 - with contact patches (``contact_patches`` K > 0; :mod:`dexter_lm.hand.patches`), every
   contact with a position also writes ``<patch_k>`` (k < K) after it: where on its link it
-  sits.
+  sits;
+- with ``actions_first`` the answer writes the action block before the contact block (the
+  hand's shape first, then where it touches); decoding reads either order.
 
 The statistics travel with the model (``grasp_tokenizer.json`` in the checkpoint folder).
 """
@@ -186,10 +188,15 @@ class GraspTokenizer:
     """Quantizes grasp actions and contact positions into the spec's bin tokens and back."""
 
     def __init__(
-        self, stats: NormalizationStats, spec: TokenizerSpec | None = None, contact_patches: int = 0
+        self,
+        stats: NormalizationStats,
+        spec: TokenizerSpec | None = None,
+        contact_patches: int = 0,
+        actions_first: bool = False,
     ) -> None:
         self.spec = spec if spec is not None else load_spec()
         self.stats = stats
+        self.actions_first = bool(actions_first)
         if not 0 <= int(contact_patches) <= self.spec.n_patches:
             raise ValueError(f"contact_patches: {contact_patches} is not in "
                              f"0..{self.spec.n_patches} (the spec's patch tokens)")  # fmt: skip
@@ -218,6 +225,7 @@ class GraspTokenizer:
         layout: str,
         spec: TokenizerSpec | None = None,
         contact_patches: int = 0,
+        actions_first: bool = False,
     ) -> GraspTokenizer:
         """Statistics from a training set: ``actions`` (N, D) in ``layout``, contacts (M, 3)."""
         spec = spec if spec is not None else load_spec()
@@ -232,7 +240,7 @@ class GraspTokenizer:
         q01, q99 = _widen_degenerate(q01, q99, "actions")
         lo, hi = _widen_degenerate(points.min(axis=0), points.max(axis=0), "contact_points")
         stats = NormalizationStats(layout, q01, q99, lo, hi, len(actions), len(points))
-        return cls(stats, spec, contact_patches)
+        return cls(stats, spec, contact_patches, actions_first)
 
     # -- batched numeric paths --------------------------------------------------------------
 
@@ -406,6 +414,8 @@ class GraspTokenizer:
         contact_tokens = self.encode_contacts(
             contacts, include_positions=include_positions, clip=clip, patches=patches
         )
+        if self.actions_first:
+            return action_tokens + contact_tokens
         return contact_tokens + action_tokens
 
     def decode(self, tokens: Sequence[str]) -> DecodedGrasp:
@@ -427,42 +437,7 @@ class GraspTokenizer:
         pos_owner: list[int] = []
         has_block = bool(toks) and toks[0] == s.contact_start
         if has_block:
-            i = 1
-            seen: set[str] = set()
-            while True:
-                t = self._expect(toks, i, "a link token or " + s.contact_end)
-                if t == s.contact_end:
-                    i += 1
-                    break
-                if t not in self._link_of:
-                    self._fail(toks, i, "a link token or " + s.contact_end)
-                link = self._link_of[t]
-                if link in seen:
-                    raise ValueError(f"tokens[{i}]: {t!r} repeats a link already in the contacts")
-                seen.add(link)
-                i += 1
-                if i < len(toks) and toks[i] in self._pos_of:
-                    xyz = []
-                    for axis in AXES:
-                        what = f"<{s.pos_prefix}_*> for the {axis} of {t}"
-                        p = self._expect(toks, i, what)
-                        if p not in self._pos_of:
-                            self._fail(toks, i, what)
-                        xyz.append(self._pos_of[p])
-                        i += 1
-                    pos_owner.append(len(contacts))
-                    pos_bins.append(xyz)
-                    if self.contact_patches:
-                        what = (f"<{s.patch_prefix}_*> (a patch below {self.contact_patches}) "
-                                f"after {t}'s position")  # fmt: skip
-                        k = self._expect(toks, i, what)
-                        if k not in self._patch_of:
-                            self._fail(toks, i, what)
-                        patches.append(self._patch_of[k])
-                        i += 1
-                elif self.contact_patches:
-                    patches.append(None)
-                contacts.append((link, None))
+            i = self._read_contacts(toks, 1, contacts, patches, pos_bins, pos_owner)
         start_what = s.action_start if has_block else f"{s.contact_start} or {s.action_start}"
         if self._expect(toks, i, start_what) != s.action_start:
             self._fail(toks, i, start_what)
@@ -486,15 +461,61 @@ class GraspTokenizer:
                 f"tokens[{i}]: {t!r} after {len(bins)} action bins; layout "
                 f"{self.layout.name!r} needs {self.action_dim}"
             )
+        if not has_block and i + 1 < len(toks) and toks[i + 1] == s.contact_start:
+            # the actions-first order: the contact block after the action block
+            has_block = True
+            i = self._read_contacts(toks, i + 2, contacts, patches, pos_bins, pos_owner) - 1
+        last = s.contact_end if has_block and toks[i] == s.contact_end else s.action_end
         for j in range(i + 1, len(toks)):
             if toks[j] not in self._trailing:
-                self._fail(toks, j, "nothing but end-of-turn tokens after " + s.action_end)
+                self._fail(toks, j, "nothing but end-of-turn tokens after " + last)
         action = self.bins_to_actions(np.asarray([bins], dtype=np.int64))[0]
         if pos_bins:
             xyz = self.bins_to_positions(np.asarray(pos_bins, dtype=np.int64))
             for owner, p in zip(pos_owner, xyz, strict=True):
                 contacts[owner] = (contacts[owner][0], p)
         return DecodedGrasp(action, contacts, self.layout.name, has_block, patches)
+
+    def _read_contacts(self, toks, i, contacts, patches, pos_bins, pos_owner) -> int:
+        """The contact block whose first link (or end) is at ``toks[i]`` (just after
+        ``<|contact_start|>``), appended to the lists; → the index after its end."""
+        s = self.spec
+        seen: set[str] = set()
+        while True:
+            t = self._expect(toks, i, "a link token or " + s.contact_end)
+            if t == s.contact_end:
+                i += 1
+                break
+            if t not in self._link_of:
+                self._fail(toks, i, "a link token or " + s.contact_end)
+            link = self._link_of[t]
+            if link in seen:
+                raise ValueError(f"tokens[{i}]: {t!r} repeats a link already in the contacts")
+            seen.add(link)
+            i += 1
+            if i < len(toks) and toks[i] in self._pos_of:
+                xyz = []
+                for axis in AXES:
+                    what = f"<{s.pos_prefix}_*> for the {axis} of {t}"
+                    p = self._expect(toks, i, what)
+                    if p not in self._pos_of:
+                        self._fail(toks, i, what)
+                    xyz.append(self._pos_of[p])
+                    i += 1
+                pos_owner.append(len(contacts))
+                pos_bins.append(xyz)
+                if self.contact_patches:
+                    what = (f"<{s.patch_prefix}_*> (a patch below {self.contact_patches}) "
+                            f"after {t}'s position")  # fmt: skip
+                    k = self._expect(toks, i, what)
+                    if k not in self._patch_of:
+                        self._fail(toks, i, what)
+                    patches.append(self._patch_of[k])
+                    i += 1
+            elif self.contact_patches:
+                patches.append(None)
+            contacts.append((link, None))
+        return i
 
     def _expect(self, toks: list[str], i: int, what: str) -> str:
         if i >= len(toks):
@@ -528,6 +549,7 @@ class GraspTokenizer:
             "n_action_bins": self.spec.n_action_bins,
             "n_pos_bins": self.spec.n_pos_bins,
             "contact_patches": self.contact_patches,
+            "actions_first": self.actions_first,
             "stats": self.stats.to_dict(),
         }
 
@@ -550,7 +572,8 @@ class GraspTokenizer:
         if "stats" not in data:
             raise ValueError("grasp tokenizer: missing field 'stats'")
         tok = cls(NormalizationStats.from_dict(data["stats"]), spec,
-                  int(data.get("contact_patches", 0)))  # fmt: skip
+                  int(data.get("contact_patches", 0)),
+                  bool(data.get("actions_first", False)))  # fmt: skip
         fields = data.get("layout_fields")
         if fields is not None and list(fields) != list(tok.layout.fields):
             raise ValueError(
@@ -578,5 +601,5 @@ class GraspTokenizer:
         return (
             f"GraspTokenizer(layout={self.layout.name!r}, dim={self.action_dim}, "
             f"action_bins={self.spec.n_action_bins}, pos_bins={self.spec.n_pos_bins}, "
-            f"contact_patches={self.contact_patches})"
+            f"contact_patches={self.contact_patches}, actions_first={self.actions_first})"
         )

@@ -111,6 +111,7 @@ def fit_statistics(
         np.stack(actions), np.stack(points), zero, np.zeros((len(points), 3)),
         model_cfg.action_layout if records.layout == "dexter29" else records.layout, spec,
         anchored_contacts=rows, patches=patches,
+        actions_first=model_cfg.actions_first and data_cfg.with_contacts,
     )  # fmt: skip
 
 

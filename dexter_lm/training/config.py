@@ -69,8 +69,13 @@ class ModelConfig:
     # contact patches (0: none): each contact also names which of this many regions of its
     # link's surface touches, and the solved layout fits the palm pose point to point
     contact_patches: int = 0
+    # the answer writes the action block (the hand's shape, for a solved layout its joints)
+    # before the contacts, so the contact points are drawn for a hand already shaped
+    actions_first: bool = False
 
     def __post_init__(self) -> None:
+        _require(isinstance(self.actions_first, bool), "model.actions_first",
+                 self.actions_first, "expected true or false")  # fmt: skip
         for name in (
             "hidden_size", "num_layers", "num_heads", "num_kv_heads", "intermediate_size",
             "max_position_embeddings", "num_points", "num_visual_tokens", "group_size",
