@@ -287,9 +287,10 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     text = doc.read_text()
     assert "STALE" not in text and text.endswith("after\n")
     row = next(line for line in text.splitlines() if line.startswith("| probe_solved |"))
-    # the tiny config's 8 visual tokens differ from the default size's, so the design says so
+    # the tiny config's sizes differ from the default size's, so the design says so
     design = (
-        "solved29, bin label sigma 1, position dropout 0, num visual tokens 8, contact patches 8"
+        "solved29, bin label sigma 1, position dropout 0, num visual tokens 8, hidden size 32, "
+        "num layers 2, contact patches 8"
     )
     assert f"| {design} | 6 |" in row, row
     assert f"| {tf['palm_translation_mm_median']:.1f} |" in row

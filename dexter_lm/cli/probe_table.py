@@ -24,6 +24,8 @@ DESIGN_KEYS = (
     ("data", "with_contacts", True),
     ("data", "shuffle_contacts", 1.0),  # a share since it was a flag: true is 1
     ("model", "num_visual_tokens", 64),  # the default size's
+    ("model", "hidden_size", 256),
+    ("model", "num_layers", 4),
     ("model", "point_normals", False),
     ("model", "retrieval", False),
     ("model", "numeric_bins", False),
