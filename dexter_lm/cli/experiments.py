@@ -112,17 +112,28 @@ def _rows(split, n: int, seed: int) -> list[dict]:
     return [split[int(i)] for i in sorted(idx)]
 
 
-def _table(rows: list[dict], qpos: np.ndarray, objects, source: str, contacts=None) -> GraspTable:
+def rows_table(
+    rows: list[dict],
+    qpos: np.ndarray,
+    objects,
+    source: str,
+    contacts=None,
+    grasp_types=None,
+    grasp_ids=None,
+) -> GraspTable:
+    """A grasp table of ``qpos``, grasp i on dataset row ``rows[i]``'s object, with that row's
+    id, category, instruction and grasp type (``grasp_types`` / ``grasp_ids`` in their place
+    when given: several samples of one row need ids of their own)."""
     return GraspTable(
-        grasps=Grasp(qpos),
+        grasps=Grasp(np.asarray(qpos)),
         object_id=[r["object_id"] for r in rows],
         object_path=[objects[r["object_id"]].mesh_path for r in rows],
         object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-        grasp_id=[r["grasp_id"] for r in rows],
+        grasp_id=[r["grasp_id"] for r in rows] if grasp_ids is None else list(grasp_ids),
         category=[r["category"] for r in rows],
         contacts=contacts,
         instruction=[r["instruction"] for r in rows],
-        grasp_type=[r["grasp_type"] for r in rows],
+        grasp_type=[r["grasp_type"] for r in rows] if grasp_types is None else list(grasp_types),
         source=source,
     )
 
@@ -385,7 +396,7 @@ def run_results(
             continue
         bar.set_postfix_str(split)
         rows = _rows(splits[split], per_split, seed)
-        ref = _table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
+        ref = rows_table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
         methods: dict[str, tuple[np.ndarray, dict | None]] = {}
         q, _, parse = gen(model, processor, rows, objects, seed=seed, temperature=temperature)
         methods["model"] = (q, parse)
@@ -429,7 +440,7 @@ def run_results(
                 methods["retrieval + refine + rank"] = (q, None)
         methods["dataset"] = (ref.grasps.qpos, None)
         for name, (qpos, parse) in methods.items():
-            table = _table(rows, qpos, objects, name)
+            table = rows_table(rows, qpos, objects, name)
             slug = f"{split}/{_slug(name)}"
             force = judge_step(table, out / slug / "force", "force", workers, reference=ref)
             gtab = table.select(slice(0, gravity_per_split))
@@ -448,7 +459,7 @@ def run_results(
                 bar.update(2 * (1 + (refiner is not None)))  # the steps this k would take
                 results["steering"][f"steer_{k}"] = {"error": f"no row with {k} contacts"}
                 continue
-            ref = _table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
+            ref = rows_table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
             for tag, ref_with in (("", None), ("+refine", refiner)):
                 if tag and ref_with is None:
                     continue
@@ -463,7 +474,7 @@ def run_results(
                     bar.update(2)  # its generation and judging steps
                     continue
                 force = judge_step(
-                    _table(rows, q, objects, f"steer{k}"),
+                    rows_table(rows, q, objects, f"steer{k}"),
                     out / f"steer_{k}{_slug(tag)}",
                     "force",
                     workers,
@@ -497,7 +508,7 @@ def run_results(
                 refiner=ref_with,
             )  # fmt: skip
             force = judge_step(
-                _table(rows, q, objects, name), out / f"robust_{_slug(name)}", "force", workers
+                rows_table(rows, q, objects, name), out / f"robust_{_slug(name)}", "force", workers
             )
             results["robustness"][name] = _summary(force, None, parse)
         results["robustness"]["partial_fraction_of_points"] = float(

@@ -35,13 +35,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from dexter_lm.cli.experiments import rows_table
 from dexter_lm.dataset import load_grasp_dataset
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
-from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.rotation import rotation_angle_between
-from dexter_lm.grasp.table import GraspTable
 from dexter_lm.parallel import fork_map
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
@@ -281,15 +280,7 @@ def judge(qs, rows, objects, out: Path, workers: int) -> dict:
     ids = [r["grasp_id"] for r in rows]
     if len(set(ids)) < len(ids):
         ids = [f"{g}/s{k}" for k, g in enumerate(ids)]
-    table = GraspTable(
-        grasps=Grasp(np.asarray(qs)),
-        object_id=[r["object_id"] for r in rows],
-        object_path=[objects[r["object_id"]].mesh_path for r in rows],
-        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-        grasp_id=ids,
-        instruction=[r["instruction"] for r in rows],
-        source="dexter-lm",
-    )
+    table = rows_table(rows, qs, objects, "dexter-lm", grasp_ids=ids)
     info = evaluate_grasps(table, "force", workers=workers, out_dir=out, progress=True,
                            metrics=["penetration", "contact"])  # fmt: skip
     return info["aggregate"]

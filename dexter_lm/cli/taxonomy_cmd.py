@@ -107,22 +107,6 @@ def check_arguments(args: argparse.Namespace) -> None:
         check_markers(args.docs, DOCS_BEGIN, DOCS_END, "--docs", "taxonomy")
 
 
-def _table(rows, objects, qpos, grasp_types, source: str):
-    from dexter_lm.grasp.grasp import Grasp
-    from dexter_lm.grasp.table import GraspTable
-
-    return GraspTable(
-        grasps=Grasp(np.asarray(qpos)),
-        object_id=[r["object_id"] for r in rows],
-        object_path=[objects[r["object_id"]].mesh_path for r in rows],
-        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-        grasp_id=[r["grasp_id"] for r in rows],
-        instruction=[r["instruction"] for r in rows],
-        grasp_type=list(grasp_types),
-        source=source,
-    )
-
-
 def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> dict:
     """How a generated grasp sits against the gripper that prompted it: its two-point
     opposition (the gripper pose it converts to: closing axis OP1 → OP2 and centre;
@@ -162,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     from dexter_lm.cli.convert_cmd import dataset_table
-    from dexter_lm.cli.experiments import ObjectCache
+    from dexter_lm.cli.experiments import ObjectCache, rows_table
     from dexter_lm.cli.generate_cmd import trained_with_grasp_types
     from dexter_lm.dataset import load_grasp_dataset
     from dexter_lm.generation import GenerationOptions, generate_grasps, load_model
@@ -234,7 +218,7 @@ def run(args: argparse.Namespace) -> int:
     per_row = []
     arms.append("dataset")
     for arm in arms:
-        gen = _table(rows, objects, qpos[arm], types, f"dexter-lm/{arm}")
+        gen = rows_table(rows, qpos[arm], objects, f"dexter-lm/{arm}", grasp_types=types)
         write_grasp_table(args.out / arm / "grasps.parquet", gen)
         back = convert_table(gen)
         agree = [agreement(g, c, args.max_angle, args.max_centre) for g, c in zip(grippers, back)]
