@@ -313,8 +313,8 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
         "| probe | design | steps | split | TF palm mm | TF rot deg | TF joints rad | "
         "TF contact mm | solve alone mm / deg | nearest mm | nearest deg | raw success |"
     )
-    doc.write_text(f"{TABLE_BEGIN}\n{older}\n|---|\n| probe_gone | d | 10 | seen_val | 1 | 2 "
-                   f"| 3 | 4 | 5 / 6 | 7 | 8 | 0 % of 24 |\n{TABLE_END}\n")  # fmt: skip
+    doc.write_text(f"{TABLE_BEGIN}\n{older}\n| --- | --- |\n| probe_gone | d | 10 | seen_val "
+                   f"| 1 | 2 | 3 | 4 | 5 / 6 | 7 | 8 | 0 % of 24 |\n{TABLE_END}\n")  # fmt: skip
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc),
                  "--keep"]) == 0  # fmt: skip
     rows = [line for line in doc.read_text().splitlines() if line.startswith("| probe_")]
@@ -322,6 +322,12 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
         "| probe_gone | d | 10 | seen_val | 1 | 2 | 3 | 4 | – | 5 / 6 | 7 | 8 | 0 % of 24 |",
         row,
     ]
+    # the old table's separator row is not kept as a row: the table has one, under its header
+    lines = doc.read_text().splitlines()
+    assert sum(line.startswith("| --- ") for line in lines) == 1
+    assert lines[lines.index(next(x for x in lines if x.startswith("| probe |"))) + 1].startswith(
+        "| --- "
+    )
     capsys.readouterr()
     assert main(["probe", "--compare", str(out / "probe.json"), "--keep"]) == 2
     assert "--keep" in capsys.readouterr().err

@@ -5,6 +5,7 @@ between two marker comments so that the figures come from the probes, never type
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import yaml
@@ -154,7 +155,12 @@ def write_table(doc: Path, table: str, keep: bool = False) -> None:
         names = {_probe_name(row) for row in new_rows}
         rows = [row for row in old if row.startswith("| ")]
         header = _cells(rows[0]) if rows and _probe_name(rows[0]) == "probe" else COLUMNS
-        kept = [_recolumn(row, header) for row in rows if _probe_name(row) not in names | {"probe"}]
+        # the old header and its separator row are written anew from COLUMNS
+        kept = [
+            _recolumn(row, header)
+            for row in rows
+            if _probe_name(row) not in names | {"probe"} and not _is_separator(row)
+        ]
         table = "\n".join(head + kept + new_rows) + "\n"
     replace_marked_block(doc, TABLE_BEGIN, TABLE_END, table)
 
@@ -172,6 +178,11 @@ def _recolumn(row: str, header: list[str]) -> str:
     it was written without gets "–" (a figure its probe did not measure)."""
     got = {RENAMED.get(h, h): c for h, c in zip(header, _cells(row))}
     return _row([got.get(c, "–") for c in COLUMNS])
+
+
+def _is_separator(row: str) -> bool:
+    """A markdown table's header separator row (``| --- | --- |``)."""
+    return all(re.fullmatch(r":?-{3,}:?", c) for c in _cells(row))
 
 
 def _probe_name(row: str) -> str:
