@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -73,6 +74,41 @@ _Actor = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_Worker)
 # with the cluster's resources in it, never a silent wait; an autoscaling cluster adding nodes
 # starts within it
 START_TIMEOUT_S = 600.0
+START_NOTICE_S = 30.0  # such a wait is reported once it is this long
+# ``ray.kill`` goes through Ray's control store and waits for its answer, and on a busy machine
+# that answer can fail to come (seen in one of a few test runs: the driver waited for good at
+# the end of a run whose every task had returned). A kill is therefore asked for in a thread and
+# waited on this long; past it the run goes on, with a warning (the actor, told to die, exits
+# when Ray gets to it, or when this process's Ray session ends)
+KILL_TIMEOUT_S = 10.0
+
+
+def _kill(actor: Any) -> None:
+    """Force an actor's end (its task, if any, is abandoned), waiting at most
+    :data:`KILL_TIMEOUT_S` for Ray to confirm."""
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            ray.kill(actor, no_restart=True)
+        except Exception:  # noqa: BLE001 - an actor already gone: nothing left to end
+            pass
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name="dexter-ray-kill", daemon=True).start()
+    if not done.wait(KILL_TIMEOUT_S):
+        logger.warning("warning: Ray did not confirm a worker's kill within %g s; going on",
+                       KILL_TIMEOUT_S)  # fmt: skip
+
+
+def _retire(actor: Any) -> None:
+    """End an idle actor the gentle way: it exits once it has nothing queued, and nothing here
+    waits for that (no call to the control store, unlike :func:`_kill`)."""
+    try:
+        actor.__ray_terminate__.remote()
+    except Exception:  # noqa: BLE001 - an actor already gone: nothing left to end
+        pass
 
 
 def connect(address: str | None, workers: int) -> None:
@@ -162,7 +198,12 @@ def run_tasks_ray(
         return slot
 
     def end(slot: _Slot) -> None:
-        ray.kill(slot.actor, no_restart=True)
+        # a worker with a task in hand (timed out, or left by an error) must be stopped; an
+        # idle one is told to exit
+        if slot.task is None:
+            _retire(slot.actor)
+        else:
+            _kill(slot.actor)
         slots.remove(slot)
 
     def lost(slot: _Slot, reason: str, message: str) -> tuple[int, Any] | None:
@@ -178,6 +219,7 @@ def run_tasks_ray(
         return index, TaskFailed(reason, message, attempts + 1)
 
     idle_since: float | None = None  # since when no task has run while workers start
+    noticed = False  # whether that wait has been reported
     try:
         for _ in range(min(workers, len(queue))):
             start()
@@ -223,7 +265,17 @@ def run_tasks_ray(
                         f"{ray.available_resources().get('CPU', 0):g} free); is another job "
                         "holding them?"
                     )
-                timeout = left
+                # a user waiting on workers that do not start is told so, once, with what the
+                # cluster has (a wait for room is normal on a shared cluster, silence is not)
+                waited = time.monotonic() - idle_since
+                if waited >= START_NOTICE_S and not noticed:
+                    noticed = True
+                    logger.warning(
+                        "warning: waiting for Ray workers to start (%.0f s so far; the cluster "
+                        "has %g CPUs, %g free)", waited, ray.cluster_resources().get("CPU", 0),
+                        ray.available_resources().get("CPU", 0),
+                    )  # fmt: skip
+                timeout = left if noticed else min(left, START_NOTICE_S - waited)
             else:
                 idle_since = None
             ray.wait(refs + waiting, num_returns=1, timeout=timeout)

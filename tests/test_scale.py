@@ -7,7 +7,10 @@ the reason, where ray is not installed.
 
 from __future__ import annotations
 
-import os
+import faulthandler
+import functools
+import threading
+import time
 from pathlib import Path
 
 import mujoco
@@ -177,13 +180,21 @@ def test_a_missing_ray_is_a_message(monkeypatch):
 # -- Ray ------------------------------------------------------------------------------------------
 
 
+# the whole module's Ray tests take about a minute; a hang past this ends the test process
+# with every thread's traceback, so CI fails loudly instead of waiting out its limit
+RAY_MODULE_LIMIT_S = 600
+# how long a test's run waits for Ray workers to start (the backend's START_TIMEOUT_S): on a
+# starved machine Ray's control store has been seen to stop answering, so that workers whose
+# start had finished were never reported ready; past this such a test is skipped, with why
+RAY_START_LIMIT_S = 90.0
+
+
 @pytest.fixture(scope="module")
 def ray_instance():
-    if os.environ.get("DEXTER_RAY_TESTS") != "1":
-        # a clean-clone CI run hung in one of these tests (a Ray actor waited for good); until
-        # that is understood they run only when asked for
-        pytest.skip("set DEXTER_RAY_TESTS=1 to run the Ray backend tests on a local instance")
     ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'dexter-lm[ray]')")
+    import dexter_lm.parallel_ray as pr
+
+    faulthandler.dump_traceback_later(RAY_MODULE_LIMIT_S, exit=True)
     try:
         # the workers import the task functions of tests/ray_tasks.py: tests/ on their path;
         # workers at the driver's priority, not Ray's default niceness of 15 (on a busy
@@ -193,11 +204,32 @@ def ray_instance():
                  _system_config={"worker_niceness": 0})  # fmt: skip
     except Exception as err:  # Ray raises a plain Exception when its daemons miss a deadline
         # (a starved machine: Ray gives its agents about 15 s to start, not configurable)
+        faulthandler.cancel_dump_traceback_later()
         pytest.skip(f"a local Ray instance did not start on this machine: {err}")
-    yield ray
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(pr, "START_TIMEOUT_S", RAY_START_LIMIT_S)
+        yield ray
     ray.shutdown()
+    faulthandler.cancel_dump_traceback_later()
 
 
+def skips_a_stalled_ray(test):
+    """A Ray test whose workers never start (the backend's start timeout) is skipped with the
+    reason, not failed: that is the local Ray instance stalling, not the backend's fault."""
+
+    @functools.wraps(test)
+    def run(*args, **kwargs):
+        try:
+            return test(*args, **kwargs)
+        except BackendError as err:
+            if "no Ray worker started" not in str(err):
+                raise
+            pytest.skip(f"the local Ray instance started no worker in time: {err}")
+
+    return run
+
+
+@skips_a_stalled_ray
 def test_ray_retries_a_task_whose_worker_was_killed(ray_instance, tmp_path, caplog):
     tasks = [("ok", "a"), ("die_once", str(tmp_path / "m")), ("ok", "b"), ("ok", "c")]
     got = list(run_tasks(task, tasks, workers=2, backend=Backend("ray")))
@@ -209,6 +241,7 @@ def test_ray_retries_a_task_whose_worker_was_killed(ray_instance, tmp_path, capl
     assert "running it again on a fresh worker" in caplog.text
 
 
+@skips_a_stalled_ray
 def test_ray_fails_a_task_whose_worker_dies_every_time(ray_instance):
     tasks = [("ok", "x"), ("die", "")]
     out = dict(run_tasks(die_always, tasks, workers=2, backend=Backend("ray"), retries=1))
@@ -217,12 +250,31 @@ def test_ray_fails_a_task_whose_worker_dies_every_time(ray_instance):
     assert out[1].attempts == 2
 
 
+@skips_a_stalled_ray
 def test_ray_raises_what_the_task_raised(ray_instance):
     with pytest.raises(TaskError, match="ValueError: broken input"):
         list(run_tasks(task, [("raise", "broken input")], workers=1, backend=Backend("ray")))
 
 
-def test_ray_gives_the_local_pools_verdicts(ray_instance, tmp_path):
+def test_a_kill_ray_does_not_confirm_is_waited_on_only_so_long(monkeypatch, caplog):
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install 'dexter-lm[ray]')")
+    import dexter_lm.parallel_ray as pr
+
+    never = threading.Event()
+    monkeypatch.setattr(ray, "kill", lambda actor, no_restart=True: never.wait())
+    monkeypatch.setattr(pr, "KILL_TIMEOUT_S", 0.2)
+    t0 = time.monotonic()
+    pr._kill(object())
+    assert time.monotonic() - t0 < 5.0
+    assert "did not confirm a worker's kill within 0.2 s" in caplog.text
+    never.set()
+
+
+@skips_a_stalled_ray
+def test_ray_gives_the_local_pools_verdicts(ray_instance, tmp_path, monkeypatch):
+    kills = []
+    real_kill = ray_instance.kill
+    monkeypatch.setattr(ray_instance, "kill", lambda *a, **k: (kills.append(a), real_kill(*a, **k)))
     obj = tmp_path / "cylinder.obj"
     save_convex_pieces(obj, cylinder_pieces())
     poses = [WRAP_QPOS, away_qpos(), inside_qpos(0.03), WRAP_QPOS + np.r_[0.002, np.zeros(28)]]
@@ -237,8 +289,11 @@ def test_ray_gives_the_local_pools_verdicts(ray_instance, tmp_path):
         a, b = dict(a), dict(b)
         a.pop("time_s"), b.pop("time_s")
         assert a == b  # every field: directions, motions, metrics
+    # a run whose tasks all returned retires its idle workers and never waits on a kill
+    assert kills == []
 
 
+@skips_a_stalled_ray
 def test_ray_worker_that_cannot_start_is_an_error_not_a_retry(ray_instance):
     with pytest.raises(TaskError, match="(?s)could not start.*no such scene"):
         list(
@@ -257,8 +312,8 @@ def test_ray_without_a_free_cpu_is_an_error_not_a_wait(ray_instance, monkeypatch
         with pytest.raises(BackendError, match="no Ray worker started within 3 s"):
             list(run_tasks(task, [("ok", "a")], workers=1, backend=Backend("ray")))
     finally:
-        for h in holders:
-            ray_instance.kill(h)
+        for h in holders:  # idle: told to exit, as the backend retires its idle workers
+            h.__ray_terminate__.remote()
 
 
 class _Holder:
