@@ -86,6 +86,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="collision geometry: exact (default, the published figures) or fast (one contact "
         "per convex pair; some verdicts differ, docs/scale.md)",
     )
+    parser.add_argument(
+        "--stop-when-dropped",
+        action="store_true",
+        help="end a load direction as soon as the object is certain to fail it (past the "
+        "5 cm threshold along the push, moving away, touching nothing): the same verdicts in "
+        "fewer steps; the dropped direction's motion is then the one at the stop (its "
+        "'stopped_at_s' says when). Off by default: the published records are the full ones",
+    )
     add_backend_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     for name in names():
@@ -129,7 +137,8 @@ def run(args: argparse.Namespace) -> int:
     if args.limit is not None:
         pick = np.random.default_rng(0).permutation(len(items))[: args.limit]
         items = [items[i] for i in sorted(pick)]
-    config = ProtocolConfig(args.protocol, timeout_s=args.timeout)
+    config = ProtocolConfig(args.protocol, timeout_s=args.timeout,
+                            stop_when_dropped=args.stop_when_dropped)  # fmt: skip
     evaluate_grasps(
         items,
         args.protocol,

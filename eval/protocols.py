@@ -22,7 +22,7 @@ object away fails as it should; the translation is that of the object's centre o
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -65,6 +65,11 @@ class ProtocolConfig:
     # then records how far, ``joint_limit_excess``); 45 degrees past is a different grasp.
     joint_limit_cap: float = float(np.pi / 4)
     stop_at_first_failure: bool | None = None  # None: force stops, gravity runs all six
+    # end a direction as soon as its failure is certain (see :func:`_hold`): the same verdicts
+    # in fewer steps; the dropped direction's motion is then the one at the stop. Off by
+    # default, so that the published records are the full 2 s ones; left out of the repr while
+    # off, so that the digests of verdicts judged without it stay as they were
+    stop_when_dropped: bool = field(default=False, repr=False)
     timeout_s: float = 60.0  # wall clock per grasp: an unstable simulation never hangs a run
 
     def __post_init__(self) -> None:
@@ -114,6 +119,34 @@ def _interpolate(scene: GraspScene, a: np.ndarray, b: np.ndarray, steps: int, cl
         clock.step(m, d, 1)
 
 
+DROP_CHECK_STEPS = 25  # how often a direction looks for a certain drop (stop_when_dropped)
+
+
+def _hold(scene: GraspScene, clock: _Clock, n: int, vec: np.ndarray, config: ProtocolConfig):
+    """Run one direction's ``n`` steps; returns None, or with ``config.stop_when_dropped`` the
+    time (s) at which it stopped because the object was certain to fail it: beyond the
+    translation threshold along the push, moving on along it, and touching nothing. A free
+    object under a constant push (the force protocol's load, or the gravity protocol's, with
+    the hand held still) only gets farther along it from then on, so its translation at the end
+    of the 2 s would be past the threshold too, and the direction fails either way."""
+    m, d = scene.model, scene.data
+    if not config.stop_when_dropped:
+        clock.step(m, d, n)
+        return None
+    body = scene.object_body
+    done = 0
+    while done < n:
+        k = min(DROP_CHECK_STEPS, n - done)
+        clock.step(m, d, k)
+        done += k
+        along = float((d.xipos[body] - scene.object_com0) @ vec)
+        if along <= config.max_translation or float(d.cvel[body, 3:] @ vec) < 0:
+            continue
+        if not np.any(m.geom_bodyid[d.contact.geom[: d.ncon]] == body):
+            return done * float(m.opt.timestep)
+    return None
+
+
 def run_protocol(
     scene: GraspScene,
     pregrasp: np.ndarray,
@@ -150,17 +183,14 @@ def run_protocol(
                 d.xfrc_applied[body, :3] = config.force_per_mass * scene.object_mass * vec
             else:
                 m.opt.gravity[:] = config.gravity * vec
-            clock.step(m, d, n_hold)
+            stopped = _hold(scene, clock, n_hold, vec, config)
             translation, rotation = scene.object_motion()
             held = translation < config.max_translation and rotation < config.max_rotation_deg
-            results.append(
-                {
-                    "direction": name,
-                    "translation": translation,
-                    "rotation_deg": rotation,
-                    "held": bool(held),
-                }  # fmt: skip
-            )
+            entry = {"direction": name, "translation": translation, "rotation_deg": rotation,
+                     "held": bool(held)}  # fmt: skip
+            if stopped is not None:
+                entry["stopped_at_s"] = stopped
+            results.append(entry)
             if not held and config.stops_early:
                 break
     finally:

@@ -215,6 +215,8 @@ def input_key(
     h.update(
         f"v{VERDICT_VERSION}|{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode()
     )
+    if config.stop_when_dropped:  # out of the repr, so that other digests stay as they were
+        h.update(b"|stop_when_dropped")
     collision = collision_settings(sim)
     if collision:
         h.update(repr(sorted(collision.items())).encode())

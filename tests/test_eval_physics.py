@@ -100,3 +100,30 @@ def test_gravity_protocol_reports_all_six_and_flags_penetration(scene):
 def test_per_grasp_time_limit_gives_a_timeout_verdict(scene):
     rec = SuccessTest(scene, protocol=ProtocolConfig("force", timeout_s=1e-4)).check(WRAP_QPOS)
     assert rec.reason == "timeout" and not rec.success
+
+
+def test_stopping_a_dropped_direction_keeps_the_verdicts_in_fewer_steps(scene):
+    full = SuccessTest(scene)
+    quick = SuccessTest(scene, protocol=ProtocolConfig(stop_when_dropped=True))
+    # an object nothing holds: its first direction ends once it is past 5 cm and free
+    a, b = full.check(away_qpos(0.03)).record, quick.check(away_qpos(0.03)).record
+    assert a["success"] == b["success"] is False and a["reason"] == b["reason"] == "dropped"
+    assert b["n_steps"] < a["n_steps"]
+    stop = b["directions"][0]
+    assert (
+        0 < stop["stopped_at_s"] < 2.0
+        and 0.05 < stop["translation"] < a["directions"][0]["translation"]
+    )
+    # a grasp that holds is never stopped: the same record, step for step
+    a, b = full.check(WRAP_QPOS).record, quick.check(WRAP_QPOS).record
+    assert b["success"] and a["n_steps"] == b["n_steps"]
+    assert [d["translation"] for d in a["directions"]] == [
+        d["translation"] for d in b["directions"]
+    ]
+    assert not any("stopped_at_s" in d for d in b["directions"])
+    # gravity: the same rule (a constant pull, the hand held still)
+    g_full = SuccessTest(scene, protocol=ProtocolConfig("gravity"))
+    g_quick = SuccessTest(scene, protocol=ProtocolConfig("gravity", stop_when_dropped=True))
+    a, b = g_full.check(away_qpos(0.03)).record, g_quick.check(away_qpos(0.03)).record
+    assert [d["held"] for d in a["directions"]] == [d["held"] for d in b["directions"]]
+    assert a["success"] == b["success"] and b["n_steps"] < a["n_steps"]

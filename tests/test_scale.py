@@ -161,6 +161,9 @@ def test_exact_verdict_digests_are_unchanged_and_fast_ones_differ():
     plain = input_key(item, config, rule)
     assert input_key(item, config, rule, SimOptions(visual_meshes=False)) == plain
     assert input_key(item, config, rule, SimOptions.preset("fast")) != plain
+    # verdicts with a dropped direction stopped early are keyed apart, the full ones as before
+    assert repr(config) == repr(ProtocolConfig(stop_when_dropped=True))
+    assert input_key(item, ProtocolConfig(stop_when_dropped=True), rule) != plain
 
 
 def test_a_missing_ray_is_a_message(monkeypatch):

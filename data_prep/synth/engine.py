@@ -266,7 +266,9 @@ class Synthesizer:
     def __init__(
         self,
         obj: SynthObject,
-        protocol: ProtocolConfig = ProtocolConfig(),
+        # a direction ends once the candidate's failure is certain: the same verdicts, so the
+        # same kept grasps, in fewer steps (a kept grasp's directions all ran their full 2 s)
+        protocol: ProtocolConfig = ProtocolConfig(stop_when_dropped=True),
         rule: DeriveRule = DeriveRule(),
         max_penetration: float = 0.002,
         contact_distance: float = 0.002,
