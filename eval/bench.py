@@ -3,6 +3,7 @@
     python -m eval.bench GRASPS.parquet [--n 40] [--workers 2] [--protocol force]
     python -m eval.bench GRASPS.parquet --timers [--n 16]        # where a step's time goes
     python -m eval.bench GRASPS.parquet --compare fast [--n 699] [--workers 2]  # vs exact
+    python -m eval.bench GRASPS.parquet --compare early-stops [--n 699] [--workers 2]
 
 1. judges a fixed random subset of ``n`` grasps with the full evaluator (success test only:
    derive, pre-check, approach, pushes; no metrics) on ``workers`` processes → grasps/s;
@@ -17,10 +18,12 @@
 ``--timers`` runs the force protocol on the subset with MuJoCo's timers on and prints the
 microseconds per step of each stage (collision broad and narrow phase, constraint making and
 projection, the solver with noslip) and the mean contacts and constraint rows per step.
-``--compare PRESET`` judges the same grasps with the exact geometry and with the collision
-preset (``SimOptions.preset``), one grasp after the other in the same process so that both see
-the same load (``--workers`` processes share the grasps out), and prints the verdict
-agreement, both success rates, the speed ratio and which grasps disagree.
+``--compare NAME`` judges the same grasps with the exact geometry and the full protocol, and
+with one of :data:`COMPARISONS` (the ``fast`` collision preset, ``SimOptions.preset``; or
+``early-stops``, the protocol's early ends of dropped and settled directions), one grasp after
+the other in the same process so that both see the same load (``--workers`` processes share
+the grasps out), and prints the verdict agreement, both success rates, the speed ratio and
+which grasps disagree.
 """
 
 from __future__ import annotations
@@ -192,11 +195,21 @@ def run_timers(path: str, n: int = 16) -> dict:
     }
 
 
+# what ``--compare NAME`` judges against the exact, full protocol: a collision preset, or the
+# exact geometry with the protocol's early stops (a dropped or a settled direction ends early)
+COMPARISONS = {
+    "fast": ("fast", ProtocolConfig("force")),
+    "early-stops": ("exact", ProtocolConfig("force", stop_when_dropped=True,
+                                            stop_when_settled=True)),
+}  # fmt: skip
+
+
 def _compare_chunk(task) -> list[tuple[str, bool, bool, float, float]]:
     """One scene's grasps judged with the exact geometry and with the preset, one after the
     other per grasp: ``(grasp_id, exact success, preset success, exact s, preset s)``."""
     preset, items = task
-    exact, other = _scene(items[0].scene_key), _scene(items[0].scene_key, preset)
+    geometry, other_config = COMPARISONS[preset]
+    exact, other = _scene(items[0].scene_key), _scene(items[0].scene_key, geometry)
     other._proximity = exact.proximity  # pre-check and stages from the exact geometry
     config = ProtocolConfig("force")
     out = []
@@ -204,7 +217,7 @@ def _compare_chunk(task) -> list[tuple[str, bool, bool, float, float]]:
         t0 = time.perf_counter()
         a = judge_grasp(exact, it, config, metrics=())
         t1 = time.perf_counter()
-        b = judge_grasp(other, it, config, metrics=())
+        b = judge_grasp(other, it, other_config, metrics=())
         t2 = time.perf_counter()
         out.append((it.grasp_id, bool(a["success"]), bool(b["success"]), t1 - t0, t2 - t1))
     return out
@@ -260,8 +273,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--protocol", choices=("force", "gravity"), default="force")
     parser.add_argument("--timers", action="store_true", help="MuJoCo's timers per step")
-    parser.add_argument("--compare", choices=("fast",), default=None, metavar="PRESET",
-                        help="verdicts and speed of a collision preset against exact")  # fmt: skip
+    parser.add_argument("--compare", choices=tuple(COMPARISONS), default=None, metavar="NAME",
+                        help="verdicts and speed against the exact, full protocol: 'fast' (the "
+                        "collision preset) or 'early-stops' (dropped and settled directions "
+                        "ended early)")  # fmt: skip
     args = parser.parse_args(argv)
     if args.timers:
         out = run_timers(args.grasps, args.n)

@@ -94,6 +94,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "fewer steps; the dropped direction's motion is then the one at the stop (its "
         "'stopped_at_s' says when). Off by default: the published records are the full ones",
     )
+    parser.add_argument(
+        "--stop-when-settled",
+        action="store_true",
+        help="end a load direction once the object has come to rest well inside the "
+        "thresholds (its motion plus its recent speed kept up to the end within half of each): "
+        "fewer steps, but an extrapolation, so a late slip can be missed; its agreement with "
+        "full runs is measured in docs/scale.md ('settled_at_s' marks such directions)",
+    )
     add_backend_arguments(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     for name in names():
@@ -138,7 +146,8 @@ def run(args: argparse.Namespace) -> int:
         pick = np.random.default_rng(0).permutation(len(items))[: args.limit]
         items = [items[i] for i in sorted(pick)]
     config = ProtocolConfig(args.protocol, timeout_s=args.timeout,
-                            stop_when_dropped=args.stop_when_dropped)  # fmt: skip
+                            stop_when_dropped=args.stop_when_dropped,
+                            stop_when_settled=args.stop_when_settled)  # fmt: skip
     evaluate_grasps(
         items,
         args.protocol,

@@ -70,6 +70,9 @@ class ProtocolConfig:
     # default, so that the published records are the full 2 s ones; left out of the repr while
     # off, so that the digests of verdicts judged without it stay as they were
     stop_when_dropped: bool = field(default=False, repr=False)
+    # end a direction once the object has come to rest well inside the thresholds (see
+    # :func:`_hold`): fewer steps, not a certainty, so off by default and measured
+    stop_when_settled: bool = field(default=False, repr=False)
     timeout_s: float = 60.0  # wall clock per grasp: an unstable simulation never hangs a run
 
     def __post_init__(self) -> None:
@@ -119,32 +122,64 @@ def _interpolate(scene: GraspScene, a: np.ndarray, b: np.ndarray, steps: int, cl
         clock.step(m, d, 1)
 
 
-DROP_CHECK_STEPS = 25  # how often a direction looks for a certain drop (stop_when_dropped)
+DROP_CHECK_STEPS = 25  # how often a direction looks for a certain drop, or for rest
+SETTLE_MIN_S = 0.4  # stop_when_settled: no direction ends before this
+SETTLE_WINDOW_S = 0.2  # the speeds it extrapolates are the fastest over this last stretch
 
 
-def _hold(scene: GraspScene, clock: _Clock, n: int, vec: np.ndarray, config: ProtocolConfig):
-    """Run one direction's ``n`` steps; returns None, or with ``config.stop_when_dropped`` the
-    time (s) at which it stopped because the object was certain to fail it: beyond the
-    translation threshold along the push, moving on along it, and touching nothing. A free
-    object under a constant push (the force protocol's load, or the gravity protocol's, with
-    the hand held still) only gets farther along it from then on, so its translation at the end
-    of the 2 s would be past the threshold too, and the direction fails either way."""
+def _hold(
+    scene: GraspScene, clock: _Clock, n: int, vec: np.ndarray, config: ProtocolConfig
+) -> dict:
+    """Run one direction's ``n`` steps, or fewer where the config allows; returns what to add
+    to the direction's record (nothing for a full run).
+
+    - ``stop_when_dropped``: stop once the object is certain to fail: beyond the translation
+      threshold along the push, moving on along it, and touching nothing. A free object under
+      a constant push (the force protocol's load, or the gravity protocol's, with the hand held
+      still) only gets farther along it from then on, so its translation at the end of the 2 s
+      would be past the threshold too ("stopped_at_s").
+    - ``stop_when_settled``: stop once the object has come to rest well inside the thresholds:
+      after :data:`SETTLE_MIN_S`, where its motion plus its fastest speed over the last
+      :data:`SETTLE_WINDOW_S` kept up for the rest of the 2 s stays within half of each
+      threshold ("settled_at_s"). An extrapolation, not a certainty: a grasp that slips late
+      would be judged held, so its agreement with full runs is measured (docs/scale.md).
+    """
     m, d = scene.model, scene.data
-    if not config.stop_when_dropped:
+    if not (config.stop_when_dropped or config.stop_when_settled):
         clock.step(m, d, n)
-        return None
+        return {}
     body = scene.object_body
+    dt = float(m.opt.timestep)
+    window = max(1, round(SETTLE_WINDOW_S / (DROP_CHECK_STEPS * dt)))
+    speeds: list[tuple[float, float]] = []
     done = 0
     while done < n:
         k = min(DROP_CHECK_STEPS, n - done)
         clock.step(m, d, k)
         done += k
-        along = float((d.xipos[body] - scene.object_com0) @ vec)
-        if along <= config.max_translation or float(d.cvel[body, 3:] @ vec) < 0:
-            continue
-        if not np.any(m.geom_bodyid[d.contact.geom[: d.ncon]] == body):
-            return done * float(m.opt.timestep)
-    return None
+        if config.stop_when_dropped:
+            along = float((d.xipos[body] - scene.object_com0) @ vec)
+            if (
+                along > config.max_translation
+                and float(d.cvel[body, 3:] @ vec) >= 0
+                and not np.any(m.geom_bodyid[d.contact.geom[: d.ncon]] == body)
+            ):
+                return {"stopped_at_s": done * dt}
+        if config.stop_when_settled:
+            speeds.append((float(np.linalg.norm(d.cvel[body, 3:])),
+                           float(np.degrees(np.linalg.norm(d.cvel[body, :3])))))  # fmt: skip
+            if done * dt < SETTLE_MIN_S or len(speeds) < window:
+                continue
+            left = (n - done) * dt
+            v = max(a for a, _ in speeds[-window:])
+            w = max(b for _, b in speeds[-window:])
+            translation, rotation = scene.object_motion()
+            if (
+                translation + v * left < 0.5 * config.max_translation
+                and rotation + w * left < 0.5 * config.max_rotation_deg
+            ):
+                return {"settled_at_s": done * dt}
+    return {}
 
 
 def run_protocol(
@@ -183,14 +218,11 @@ def run_protocol(
                 d.xfrc_applied[body, :3] = config.force_per_mass * scene.object_mass * vec
             else:
                 m.opt.gravity[:] = config.gravity * vec
-            stopped = _hold(scene, clock, n_hold, vec, config)
+            stop = _hold(scene, clock, n_hold, vec, config)
             translation, rotation = scene.object_motion()
             held = translation < config.max_translation and rotation < config.max_rotation_deg
-            entry = {"direction": name, "translation": translation, "rotation_deg": rotation,
-                     "held": bool(held)}  # fmt: skip
-            if stopped is not None:
-                entry["stopped_at_s"] = stopped
-            results.append(entry)
+            results.append({"direction": name, "translation": translation,
+                            "rotation_deg": rotation, "held": bool(held), **stop})  # fmt: skip
             if not held and config.stops_early:
                 break
     finally:

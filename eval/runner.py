@@ -215,8 +215,11 @@ def input_key(
     h.update(
         f"v{VERDICT_VERSION}|{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode()
     )
-    if config.stop_when_dropped:  # out of the repr, so that other digests stay as they were
+    # out of the repr, so that the digests of full runs stay as they were
+    if config.stop_when_dropped:
         h.update(b"|stop_when_dropped")
+    if config.stop_when_settled:
+        h.update(b"|stop_when_settled")
     collision = collision_settings(sim)
     if collision:
         h.update(repr(sorted(collision.items())).encode())

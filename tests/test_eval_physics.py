@@ -127,3 +127,20 @@ def test_stopping_a_dropped_direction_keeps_the_verdicts_in_fewer_steps(scene):
     a, b = g_full.check(away_qpos(0.03)).record, g_quick.check(away_qpos(0.03)).record
     assert [d["held"] for d in a["directions"]] == [d["held"] for d in b["directions"]]
     assert a["success"] == b["success"] and b["n_steps"] < a["n_steps"]
+
+
+def test_stopping_a_settled_direction_keeps_these_verdicts_in_fewer_steps(scene):
+    full = SuccessTest(scene)
+    quick = SuccessTest(scene, protocol=ProtocolConfig(stop_when_settled=True))
+    # a firm wrap comes to rest within the thresholds: each direction ends early, held
+    a, b = full.check(WRAP_QPOS).record, quick.check(WRAP_QPOS).record
+    assert a["success"] and b["success"] and b["held_count"] == 6
+    assert b["n_steps"] < a["n_steps"] / 2
+    settled = [d["settled_at_s"] for d in b["directions"] if "settled_at_s" in d]
+    assert len(settled) >= 3 and all(0.4 <= t < 2.0 for t in settled), b["directions"]
+    # it stops only inside half the thresholds, so the motion it records is within them
+    assert max(d["translation"] for d in b["directions"]) < 0.025
+    # an object nothing holds never settles: the same failure as the full run
+    a, b = full.check(away_qpos(0.03)).record, quick.check(away_qpos(0.03)).record
+    assert a["reason"] == b["reason"] == "dropped"
+    assert not any("settled_at_s" in d for d in b["directions"])

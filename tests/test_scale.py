@@ -341,3 +341,6 @@ def test_the_preset_comparison_gives_the_same_verdicts_on_two_workers(dexgraspne
     }
     assert one["disagreeing"] == len(one["disagreements"])
     assert 0.0 <= one["success_exact"] <= 1.0
+    # the protocol's early stops, judged the same way: these real grasps keep their verdicts
+    early = run_compare(str(path), "early-stops", n=6, workers=1, progress=False)
+    assert early["agreement"] == 1.0 and early["success_early-stops"] == one["success_exact"]
