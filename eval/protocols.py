@@ -14,6 +14,10 @@ deterministic, so this equals re-running the approach six times, at a sixth of t
   ``all 6`` and ``at least 1 of 6`` (DextER's DexGYS port counts the latter). Penetration is not
   a pre-check here but a separate flag, ``penetration_ok``.
 
+Two options end a direction before its 2 s (both off by default; :func:`_hold`):
+``stop_when_dropped`` once the object's failure is certain, ``stop_when_settled`` once it has
+come to rest well inside the thresholds (an extrapolation, measured against full runs).
+
 Thresholds are measured against the object's initial pose, so a squeeze that knocks the
 object away fails as it should; the translation is that of the object's centre of mass (see
 :meth:`GraspScene.object_motion`), so a verdict never depends on where the mesh's origin is.
