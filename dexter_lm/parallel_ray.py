@@ -198,9 +198,9 @@ def run_tasks_ray(
         return slot
 
     def end(slot: _Slot) -> None:
-        # a worker with a task in hand (timed out, or left by an error) must be stopped; an
-        # idle one is told to exit
-        if slot.task is None:
+        # a worker with a task in hand (timed out, or left by an error), or one never reported
+        # started, must be stopped; an idle one is told to exit
+        if slot.task is None and slot.process is not None:
             _retire(slot.actor)
         else:
             _kill(slot.actor)
