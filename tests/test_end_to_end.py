@@ -129,7 +129,7 @@ def test_demo_judges_every_grasp_and_writes_its_report(demo):
     assert set(info["methods"]) == methods
     # the seeded figures are the same on a rerun on one machine, but move by a grasp between
     # CPU types (the tiny model's training rounds differently: on an AMD EPYC the ranked row
-    # held 0 of 8 where the Intel machine it was pinned on held 1), so the pin has that slack
+    # held 0 of 8 where the machine it was pinned on held 1), so the pin has that slack
     got = {m: a["success_rate"] for m, a in info["methods"].items()}
     assert got.keys() == DEMO_SUCCESS.keys()
     assert all(abs(got[m] - DEMO_SUCCESS[m]) <= 1 / 8 + 1e-9 for m in got), got

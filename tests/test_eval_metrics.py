@@ -53,7 +53,9 @@ def test_grasp_metrics_separate_good_far_and_deep(scene):
     assert good["q1_bench"] == 0.0 and far["q1_bench"] == 0.0
     assert good["contact_count"] >= 10 and far["contact_count"] == 0
     assert good["contact_distance_mm"] < 1.0 < far["contact_distance_mm"]
-    assert good["q1"] == pytest.approx(0.0080456, rel=1e-3) and far["q1"] == 0
+    # pinned on one machine; another CPU type gives 0.0080214 (the contact points round
+    # differently), so the pin allows a per cent
+    assert good["q1"] == pytest.approx(0.0080456, rel=1e-2) and far["q1"] == 0
     assert good["valid_q1"] == good["q1"]  # the wrap is shallow enough for its Q1 to count
     assert deep["max_penetration_mm"] > 10 and deep["valid_q1"] == 0.0
     assert deep["penetration_volume_cm3"] > 1.0 > good["penetration_volume_cm3"]

@@ -313,13 +313,15 @@ def test_settle_opens_fingers_that_backing_out_pushes_deeper():
     nearest = templates[int(np.argmin(np.abs(closed - q[7:]).sum(1)))]
     q[7:] += 0.6 * (nearest.close - q[7:])
     depth = {}
-    for open_depth in (0.0, 0.01):
+    # opening from 5 mm: backing out alone leaves this pose 9.4 mm deep on one CPU type and past
+    # 1 cm on another, so the rule's own 1 cm would fire on only one of them
+    for open_depth in (0.0, 0.005):
         out = GraspRefiner(RefineConfig(settle_open_depth=open_depth)).settle(q[None], prox)
         res = prox.query(out)
         depth[open_depth] = max(res.max_penetration[0], res.self_penetration[0])
         if open_depth:
             assert (res.distance[0] < 0.002).sum() >= 4  # closed back onto the cylinder
-    assert depth[0.0] > 0.01 and depth[0.01] < 0.0025, depth
+    assert depth[0.0] > 0.009 and depth[0.005] < 0.0025, depth
 
 
 def test_polish_turns_a_dropping_grasp_into_one_that_holds(refiner, pieces, proximity):
