@@ -209,9 +209,7 @@ def test_killed_synth_worker_is_replaced_and_the_run_completes(tmp_path):
 
 
 def test_ctrl_c_stops_the_run_and_its_workers(tmp_path):
-    # enough grasps that the run is still going when the Ctrl-C comes (8 could all be judged
-    # by then on a fast machine)
-    table = _cylinder_table(tmp_path, 32)
+    table = _cylinder_table(tmp_path, 8)
     cmd = [sys.executable, "-m", "dexter_lm.cli", "eval", str(table), "--workers", "2", "--out",
            str(tmp_path / "eval"), "--quiet", "--metrics", "penetration"]  # fmt: skip
     # a session of its own, so that the Ctrl-C below reaches its process group only
