@@ -26,6 +26,7 @@ object away fails as it should; the translation is that of the object's centre o
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import mujoco
@@ -126,6 +127,9 @@ def _interpolate(scene: GraspScene, a: np.ndarray, b: np.ndarray, steps: int, cl
         clock.step(m, d, 1)
 
 
+# the options that end a direction early: left out of the config's repr, so a verdict's
+# digest names those that are on (eval.runner.input_key) and a full run's stays as it was
+EARLY_ENDS = ("stop_when_dropped", "stop_when_settled")
 DROP_CHECK_STEPS = 25  # how often a direction looks for a certain drop, or for rest
 SETTLE_MIN_S = 0.4  # stop_when_settled: no direction ends before this
 SETTLE_WINDOW_S = 0.2  # the speeds it extrapolates are the fastest over this last stretch
@@ -155,7 +159,7 @@ def _hold(
     body = scene.object_body
     dt = float(m.opt.timestep)
     window = max(1, round(SETTLE_WINDOW_S / (DROP_CHECK_STEPS * dt)))
-    speeds: list[tuple[float, float]] = []
+    speeds: deque[tuple[float, float]] = deque(maxlen=window)  # the last window's
     done = 0
     while done < n:
         k = min(DROP_CHECK_STEPS, n - done)
@@ -175,8 +179,8 @@ def _hold(
             if done * dt < SETTLE_MIN_S or len(speeds) < window:
                 continue
             left = (n - done) * dt
-            v = max(a for a, _ in speeds[-window:])
-            w = max(b for _, b in speeds[-window:])
+            v = max(a for a, _ in speeds)
+            w = max(b for _, b in speeds)
             translation, rotation = scene.object_motion()
             if (
                 translation + v * left < 0.5 * config.max_translation

@@ -32,7 +32,7 @@ from dexter_lm.grasp.table import GraspTable, check_rows, read_table_checked
 from dexter_lm.parallel import Backend, TaskFailed, default_backend, run_tasks
 from eval.derive import DeriveRule
 from eval.judge import EvalItem, judge_grasp
-from eval.protocols import ProtocolConfig
+from eval.protocols import EARLY_ENDS, ProtocolConfig
 from eval.scene import GraspScene, SimOptions
 
 CHUNK = 4  # grasps per task: small enough to balance two workers, large enough to amortise IPC
@@ -215,11 +215,9 @@ def input_key(
     h.update(
         f"v{VERDICT_VERSION}|{item.object_path}|{float(item.scale)!r}|{config!r}|{rule!r}".encode()
     )
-    # out of the repr, so that the digests of full runs stay as they were
-    if config.stop_when_dropped:
-        h.update(b"|stop_when_dropped")
-    if config.stop_when_settled:
-        h.update(b"|stop_when_settled")
+    for name in EARLY_ENDS:  # out of the repr, so that the digests of full runs stay as they were
+        if getattr(config, name):
+            h.update(f"|{name}".encode())
     collision = collision_settings(sim)
     if collision:
         h.update(repr(sorted(collision.items())).encode())

@@ -321,14 +321,14 @@ def test_ray_without_a_free_cpu_is_an_error_not_a_wait(ray_instance, monkeypatch
     except ray_instance.exceptions.GetTimeoutError:  # a worker of an earlier test still holds
         # a CPU, or the instance stalled: the test cannot set up its full cluster
         for h in holders:
-            h.__ray_terminate__.remote()
+            pr._retire(h)
         pytest.skip(f"the two CPU holders did not start within {RAY_START_LIMIT_S:g} s")
     try:
         with pytest.raises(BackendError, match="no Ray worker started within 3 s"):
             list(run_tasks(task, [("ok", "a")], workers=1, backend=Backend("ray")))
     finally:
         for h in holders:  # idle: told to exit, as the backend retires its idle workers
-            h.__ray_terminate__.remote()
+            pr._retire(h)
 
 
 class _Holder:
