@@ -169,6 +169,76 @@ def test_results_tables_cover_every_method(results):
 
 
 @pytest.mark.slow
+def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, capsys):
+    import shutil
+
+    import datasets
+
+    from eval.api import evaluate_grasps
+    from eval.protocols import ProtocolConfig
+
+    # the tiny recipe's ball rows as the train split: the shipped model holds some of its raw
+    # grasps of the ball (of the cylinder, the recipe's one train row, none at these seeds)
+    src = tmp_path / "ball"
+    splits = datasets.load_from_disk(str(data / "dataset" / "grasps"))
+    datasets.DatasetDict({"train": splits["unseen_obj"], "seen_val": splits["train"]}
+                         ).save_to_disk(str(src / "grasps"))  # fmt: skip
+    for sub in ("objects", "meta"):
+        shutil.copytree(data / "dataset" / sub, src / sub)
+    out = tmp_path / "self"
+    args = ["prep", "self", "--data", str(src), "--out", str(out), "--rows", "4",
+            "--samples", "8", "--repeat", "2", "--seed", "0", "--workers", "1",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0  # the shipped default model
+    printed = capsys.readouterr().out
+    before, _ = load_grasp_dataset(src)
+    after, objects = load_grasp_dataset(out)
+    info = json.loads((out / "meta" / "info.json").read_text())
+    rec = info["self_training"][-1]
+    assert rec["prompts"] == 4 and rec["judged"] == 32
+    assert f"{rec['held']} of 32 samples held" in printed
+    assert rec["held"] >= 1  # the seeded draw holds some: the rows below are not vacuous
+    n0 = len(before["train"])
+    assert len(after["train"]) == n0 + 2 * rec["held"] == info["splits"]["train"]
+    assert after["train"]["grasp_id"][:n0] == before["train"]["grasp_id"]  # kept, in order
+    for split in ("seen_val", "unseen_obj"):  # held-out splits as they were
+        if split in before and len(before[split]):
+            assert after[split]["grasp_id"] == before[split]["grasp_id"]
+    added = [after["train"][i] for i in range(n0, n0 + rec["held"])]
+    assert [r["grasp_id"] for r in added] == [
+        after["train"][i + rec["held"]]["grasp_id"] for i in range(n0, n0 + rec["held"])
+    ]
+    assert all(r["source"] == "self" and r["grasp_type"] is None for r in added)
+    # each added grasp holds when judged again (the full protocol, no early end), and its
+    # contacts are MuJoCo's: at least the links its annotation names touch within 5 mm
+    from dexter_lm.cli.experiments import rows_table
+
+    table = rows_table(added, np.array([r["grasp"] for r in added]), objects, "self")
+    again = evaluate_grasps(table, "force", config=ProtocolConfig("force"))
+    assert all(g["success"] for g in again["grasps"]), again["grasps"]
+    from data_prep.contacts import annotate_grasps
+
+    for r in added:
+        obj = objects[r["object_id"]]
+        pieces = load_convex_pieces(obj.mesh_path, obj.scale)
+        (gc,) = annotate_grasps(np.array([r["grasp"]]), pieces)
+        assert gc.links == [c["link"] for c in r["contacts"]] and len(gc.links) >= 2
+    # killed while judging (10 of the 32 verdicts written): a rerun judges the rest, once each,
+    # and writes the same rows
+    log = tmp_path / ".self.work" / "judge" / "results_force.jsonl"
+    lines = log.read_text().splitlines(keepends=True)
+    assert len(lines) == 32
+    log.write_text("".join(lines[:10]))
+    assert main(args) == 0
+    assert len(log.read_text().splitlines()) == 32
+    again_ds, _ = load_grasp_dataset(out)
+    assert again_ds["train"]["grasp_id"] == after["train"]["grasp_id"]
+    capsys.readouterr()
+    assert main(["prep", "self", "--data", str(src), "--out", str(src)]) == 2
+    assert "--out: is the --data folder" in capsys.readouterr().err
+
+
+@pytest.mark.slow
 def test_refined_retrieval_settles_the_drawn_grasps_on_the_rows_object(data):
     splits, objects = load_grasp_dataset(data / "dataset")
     rows = [splits["unseen_obj"][i] for i in range(2)]

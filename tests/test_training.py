@@ -172,6 +172,31 @@ def test_resume_matches_uninterrupted_run(tmp_path, data_dir):
         train(cfg, data_dir, tmp_path / "c", progress=False, resume=True)
 
 
+def test_init_from_fine_tunes_a_trained_model(tmp_path, data_dir):
+    base = train(tiny_run_config(train__steps=20, train__save_every=20, optim__lr=3e-3),
+                 data_dir, tmp_path / "base", progress=False)  # fmt: skip
+    base_model = Path(base["checkpoint"]) / "pretrained_model"
+    cfg = tiny_run_config(train__steps=2, train__init_from=str(tmp_path / "base"))
+    train(cfg, data_dir, tmp_path / "ft", progress=False)
+    fresh = train(tiny_run_config(train__steps=2), data_dir, tmp_path / "fresh", progress=False)
+    assert fresh["steps_done"] == 2
+    ft_model = tmp_path / "ft" / "checkpoints" / "last" / "pretrained_model"
+    # the token meanings are the base model's, not refitted
+    for f in ("grasp_tokenizer.json", "tokenizer.json"):
+        assert (ft_model / f).read_bytes() == (base_model / f).read_bytes(), f
+    first = {run: read_log(tmp_path / run)[0]["loss"] for run in ("base", "ft", "fresh")}
+    last_base = read_log(tmp_path / "base")[-1]["loss"]
+    assert first["ft"] < 0.9 * first["fresh"]  # it starts where the base run ended
+    assert abs(first["ft"] - last_base) < 0.1 * last_base
+    bad = tiny_run_config(train__steps=2, train__init_from=str(tmp_path / "base"),
+                          model__num_layers=3)  # fmt: skip
+    with pytest.raises(ValueError, match="model.num_layers"):
+        train(bad, data_dir, tmp_path / "bad", progress=False)
+    with pytest.raises(ValueError, match="train.init_from: .*does not exist"):
+        train(tiny_run_config(train__steps=2, train__init_from=str(tmp_path / "nowhere")),
+              data_dir, tmp_path / "bad2", progress=False)  # fmt: skip
+
+
 def test_training_reduces_loss(tmp_path, data_dir):
     cfg = tiny_run_config(train__steps=40, train__save_every=40, train__log_every=5,
                           optim__lr=3e-3)  # fmt: skip

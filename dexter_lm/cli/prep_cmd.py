@@ -11,6 +11,7 @@ STEPS: dict[str, tuple[str, str]] = {
     "contacts": ("data_prep.cli_contacts", "annotate per-link contact points in MuJoCo"),
     "build": ("data_prep.cli_build", "grasp tables + objects → HF dataset with splits"),
     "recipe": ("data_prep.cli_recipe", "all of the above from one configs/data_*.yaml"),
+    "self": ("data_prep.cli_self", "a model's own holding grasps added to train (fine-tuning)"),
     "gallery": ("data_prep.cli_gallery", "a picture of a grid of procedural objects"),
 }
 

@@ -272,6 +272,11 @@ class TrainConfig:
     # neighbouring bins of the same kind (HL-Gauss), so a guess one bin off costs less than one
     # a hundred bins off; 0: plain one-hot cross-entropy
     bin_label_sigma: float = 0.0
+    # start from a trained model instead of fresh weights (fine-tuning): a model folder, a run
+    # or checkpoint folder, or "default" for the shipped model. Its processor (text tokenizer,
+    # bin statistics, patches) is kept, since its weights are tied to those token meanings, so
+    # the model section must describe that model (checked against its run_config.yaml)
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("steps", "batch_size", "grad_accum", "log_every", "save_every"):
@@ -294,6 +299,10 @@ class TrainConfig:
         )
         _require(self.num_threads >= 0, "train.num_threads", self.num_threads, "must be >= 0")
         _require(self.bin_label_sigma >= 0, "train.bin_label_sigma", self.bin_label_sigma, ">= 0")
+        _require(
+            self.init_from is None or (isinstance(self.init_from, str) and self.init_from),
+            "train.init_from", self.init_from, "expected a model folder or 'default'",
+        )  # fmt: skip
 
 
 @dataclass

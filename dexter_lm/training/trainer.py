@@ -116,6 +116,13 @@ def train(
         start_step = int(state["step"])
         _check_same_data(state, fingerprint, len(records), cfg.data.split, data_dir, run)
         processor, model = _load_checkpoint_model(last, cfg)
+    elif cfg.train.init_from:
+        processor, model = load_init_model(cfg)
+        if main:
+            processor.save_pretrained(run / "processor")
+            cfg.save(run / "run_config.yaml")
+        acc.wait_for_everyone()
+        set_seed(cfg.train.seed)
     else:
         proc_dir = run / "processor"
         if main:
@@ -246,6 +253,45 @@ def _check_same_data(
             f"rows, fingerprint {fingerprint}. Resume with the run's own dataset, or train a "
             "new --output-dir"
         )
+
+
+def load_init_model(cfg: RunConfig) -> tuple[DexterProcessor, DexterForGraspGeneration]:
+    """``train.init_from``'s processor and model, or a ValueError saying why they do not fit
+    this run: its model section must be the one the model was trained with (the weights'
+    shapes and the tokens' meanings follow from it), and its answers must carry contacts
+    exactly when this run's do."""
+    import dataclasses
+
+    import yaml
+
+    from dexter_lm.generation.loading import resolve_model_dir
+
+    src = cfg.train.init_from
+    try:
+        model_dir = resolve_model_dir(None if src == "default" else src)
+    except ValueError as exc:
+        raise ValueError(f"train.init_from: {str(exc).removeprefix('--model: ')}") from None
+    saved = model_dir / "run_config.yaml"
+    if saved.is_file():
+        theirs = (yaml.safe_load(saved.read_text(encoding="utf-8")) or {}).get("model") or {}
+        ours = dataclasses.asdict(cfg.model)
+        for key in ours:
+            if key in theirs and theirs[key] != ours[key] and key != "attn_implementation":
+                raise ValueError(
+                    f"train.init_from: {str(model_dir)!r} was trained with model.{key}="
+                    f"{theirs[key]!r}, this run has {ours[key]!r}; use its run_config.yaml"
+                )
+    processor = DexterProcessor.from_pretrained(model_dir)
+    if processor.with_contacts != cfg.data.with_contacts:
+        raise ValueError(
+            f"train.init_from: {str(model_dir)!r} was trained with data.with_contacts="
+            f"{str(processor.with_contacts).lower()}, this run has "
+            f"{str(cfg.data.with_contacts).lower()}"
+        )
+    model = DexterForGraspGeneration.from_pretrained(
+        model_dir, attn_implementation=cfg.model.attn_implementation
+    )
+    return processor, model
 
 
 def _load_checkpoint_model(last: Path, cfg: RunConfig):

@@ -1,0 +1,219 @@
+"""Self-training data: a trained model's own grasps on training rows, judged in simulation.
+
+The model is sampled raw (no refinement: nothing looks at the object's surface) on a seeded
+draw of training rows, every sample is judged with the force protocol, and each sample that
+holds becomes a training row of its own: the grasp as decoded, its contacts annotated from
+MuJoCo as the data engine annotates every grasp, the instruction it was prompted with. A
+dataset with these rows added to its train split (``repeat`` times each) fine-tunes the model
+(``dexter train ... train.init_from=MODEL``). This is filtered behaviour cloning on the
+model's own distribution (expert iteration): the data engine's grasps show what holds, the
+model's own holding grasps show which of the answers it actually writes hold, so its mass
+moves onto those.
+
+Nothing of the held-out splits is read: rows come from the train split only, and the new
+rows go into it. A sample carries no grasp type (its type is not the reference row's), so a
+type prompt never names one for it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from data_prep.contacts import annotate_grasps
+from dexter_lm.dataset.load import load_grasp_dataset
+from dexter_lm.generation import GraspObject, generate_grasps
+from dexter_lm.generation.pipeline import GenerationOptions
+from dexter_lm.geometry.convex_obj import load_convex_pieces
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
+from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.table import GraspTable
+from dexter_lm.io.atomic import atomic_write_text
+from eval.api import evaluate_grasps
+from eval.protocols import ProtocolConfig
+
+SOURCE = "self"  # the ``source`` of every self-training row
+INFO_KEY = "self_training"  # meta/info.json: how the rows were made
+
+
+@dataclass
+class SelfSamples:
+    """The judged samples: ``rows`` the holding ones as dataset rows, ``judged`` and ``held``
+    the counts, ``rows_with_hold`` how many prompts got at least one."""
+
+    rows: list[dict]
+    judged: int
+    held: int
+    prompts: int
+    rows_with_hold: int
+    seconds: dict[str, float]
+
+
+def draw_rows(split, n: int, seed: int) -> list[dict]:
+    """``n`` rows of ``split`` drawn with ``seed`` (all of them when it has fewer)."""
+    idx = np.random.default_rng(seed).permutation(len(split))[:n]
+    return [split[int(i)] for i in sorted(idx)]
+
+
+def _level(row: dict) -> int:
+    levels = list(row.get("instruction_levels") or [])
+    texts = list(row.get("instructions") or [])
+    if row["instruction"] in texts and len(levels) == len(texts):
+        return int(levels[texts.index(row["instruction"])])
+    return 0
+
+
+def self_samples(
+    model,
+    processor,
+    data_dir: str | Path,
+    work_dir: str | Path,
+    *,
+    rows: int = 800,
+    samples: int = 8,
+    seed: int = 0,
+    workers: int = 2,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> SelfSamples:
+    """Sample ``samples`` raw grasps on each of ``rows`` training rows of ``data_dir``, judge
+    them (force protocol; its verdicts are resumed from ``work_dir/judge`` after a kill), and
+    return the holding ones as rows of the dataset schema."""
+    splits, objects = load_grasp_dataset(data_dir)
+    train = splits["train"] if hasattr(splits, "keys") else splits
+    drawn = draw_rows(train, rows, seed)
+    pieces: dict[str, list] = {}
+    qpos, at = [], []
+    t0 = time.perf_counter()
+    bar = tqdm(drawn, desc="sample", unit="prompt", disable=not progress)
+    for i, r in enumerate(bar):
+        oid = r["object_id"]
+        if oid not in objects:
+            raise ValueError(f"{data_dir}: train row {r['grasp_id']!r} names object {oid!r}, "
+                             "which objects/ does not hold")  # fmt: skip
+        c = objects[oid]
+        if oid not in pieces:
+            pieces[oid] = load_convex_pieces(c.mesh_path, c.scale)
+        go = GraspObject(c.points, c.normals, pieces[oid])
+        row_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        options = GenerationOptions(num_samples=samples, refine=False, seed=row_seed,
+                                    action_temperature=NUMERIC_TEMPERATURE,
+                                    position_temperature=NUMERIC_TEMPERATURE)  # fmt: skip
+        res = generate_grasps(model, processor, go, r["instruction"], None, options).raw
+        qpos += list(res.grasps.qpos)
+        at += [i] * len(res.grasps.qpos)
+    bar.close()
+    t_sample = time.perf_counter() - t0
+    ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]
+    table = GraspTable(
+        grasps=Grasp(np.asarray(qpos)),
+        object_id=[drawn[i]["object_id"] for i in at],
+        object_path=[objects[drawn[i]["object_id"]].mesh_path for i in at],
+        object_scale=np.array([objects[drawn[i]["object_id"]].scale for i in at]),
+        grasp_id=ids,
+        source=SOURCE,
+    )
+    t1 = time.perf_counter()
+    log(f"judging {len(ids)} samples of {len(drawn)} prompts (force protocol, {workers} workers)")
+    # ending a load direction once the drop is certain changes no verdict and makes the
+    # (mostly failing) samples cheap to judge
+    info = evaluate_grasps(table, "force", workers=workers, out_dir=Path(work_dir) / "judge",
+                           progress=progress, metrics=["penetration"],
+                           config=ProtocolConfig("force", stop_when_dropped=True))  # fmt: skip
+    t_judge = time.perf_counter() - t1
+    verdict = {g["grasp_id"]: bool(g.get("success")) for g in info["grasps"]}
+    held = [j for j, gid in enumerate(ids) if verdict.get(gid)]
+    t2 = time.perf_counter()
+    out = []
+    for j in held:
+        r = drawn[at[j]]
+        gc = annotate_grasps(np.asarray(qpos[j])[None], pieces[r["object_id"]])[0]
+        out.append({
+            "grasp_id": ids[j], "object_id": r["object_id"],
+            "base_object_id": r.get("base_object_id") or r["object_id"],
+            "category": r.get("category") or "", "scale": float(r.get("scale") or 1.0),
+            "layout": "dexter29", "grasp": [float(x) for x in qpos[j]],
+            "pregrasp": [], "squeeze": [],
+            "contacts": [{"link": k, "point": [float(x) for x in p]} for k, p in gc.contacts],
+            "contact_points": [{"link": k, "points": gc.points[k].tolist()} for k in gc.links],
+            "parts_touched": [], "grasp_type": None,
+            "instruction": r["instruction"], "instructions": [r["instruction"]],
+            "instruction_levels": [_level(r)], "source": SOURCE,
+        })  # fmt: skip
+    t_annotate = time.perf_counter() - t2
+    return SelfSamples(
+        rows=out, judged=len(ids), held=len(held), prompts=len(drawn),
+        rows_with_hold=len({at[j] for j in held}),
+        seconds={"sample": t_sample, "judge": t_judge, "annotate": t_annotate},
+    )  # fmt: skip
+
+
+def write_self_dataset(
+    data_dir: str | Path, out: str | Path, found: SelfSamples, repeat: int, record: dict
+) -> int:
+    """``data_dir``'s dataset with ``found.rows`` added to its train split ``repeat`` times
+    each, written to ``out`` (whole or not at all); returns the new train split's size."""
+    import datasets
+
+    from dexter_lm.dataset.schema import GRASP_FEATURES
+
+    src, out = Path(data_dir), Path(out)
+    splits = datasets.load_from_disk(str(src / "grasps"))
+    if not hasattr(splits, "keys"):
+        splits = datasets.DatasetDict({"train": splits})
+    train = splits["train"]
+    if found.rows:  # (from_list of no rows has no columns to concatenate)
+        extra = datasets.Dataset.from_list(found.rows, features=GRASP_FEATURES)
+        extra = extra.cast(train.features)
+        train = datasets.concatenate_datasets([train] + [extra] * repeat)
+    # an empty split saved by datasets does not load back: it is left out
+    kept = {k: v for k, v in splits.items() if k != "train" and len(v)}
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        datasets.DatasetDict({"train": train, **kept}).save_to_disk(str(tmp / "grasps"))
+        shutil.copytree(src / "objects", tmp / "objects")
+        shutil.copytree(src / "meta", tmp / "meta")
+        if (src / "tokenizer").is_dir():
+            shutil.copytree(src / "tokenizer", tmp / "tokenizer")
+        info_path = tmp / "meta" / "info.json"
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+        info["splits"] = {"train": len(train), **{k: len(v) for k, v in kept.items()}}
+        info["num_grasps"] = int(sum(info["splits"].values()))
+        info["sources"] = dict(info.get("sources") or {})
+        info["sources"][SOURCE] = info["sources"].get(SOURCE, 0) + len(found.rows) * repeat
+        info[INFO_KEY] = list(info.get(INFO_KEY) or []) + [record]
+        atomic_write_text(info_path, json.dumps(info, indent=2, sort_keys=True))
+        card = src / "README.md"
+        text = card.read_text(encoding="utf-8") if card.is_file() else ""
+        text += (
+            f"\n## Self-training rows\n\n{len(found.rows)} grasps of the model "
+            f"`{record['model']}`, each judged to hold (force protocol) on a training prompt "
+            f"({found.judged} raw samples of {found.prompts} prompts), added to `train` "
+            f"{repeat} times each (source `{SOURCE}`; `meta/info.json`, `{INFO_KEY}`).\n"
+        )
+        atomic_write_text(tmp / "README.md", text)
+        if out.exists():
+            if not (out / "meta" / "info.json").is_file() and any(out.iterdir()):
+                raise ValueError(f"--out: {out} exists and is not a dexter-lm dataset; "
+                                 "not replacing it")  # fmt: skip
+            old = out.with_name(f".{out.name}.old{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return len(train)
