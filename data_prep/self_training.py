@@ -10,8 +10,9 @@ model's own distribution (expert iteration): the data engine's grasps show what 
 model's own holding grasps show which of the answers it actually writes hold, so its mass
 moves onto those.
 
-Nothing of the held-out splits is read: rows come from the train split only, and the new
-rows go into it. A sample carries no grasp type (its type is not the reference row's), so a
+Nothing of the held-out splits is read: rows come from the train split only (not from rows an
+earlier round added, so a second round draws from the same prompts), and the new rows go
+into it. A sample carries no grasp type (its type is not the reference row's), so a
 type prompt never names one for it.
 """
 
@@ -89,6 +90,8 @@ def self_samples(
     return the holding ones as rows of the dataset schema."""
     splits, objects = load_grasp_dataset(data_dir)
     train = splits["train"] if hasattr(splits, "keys") else splits
+    if "source" in train.column_names:  # a grown dataset: prompts of its own rows only once
+        train = train.filter(lambda s: s != SOURCE, input_columns="source")
     drawn = draw_rows(train, rows, seed)
     pieces: dict[str, list] = {}
     qpos, at = [], []
@@ -165,6 +168,7 @@ def write_self_dataset(
 
     from dexter_lm.dataset.schema import GRASP_FEATURES
 
+    datasets.disable_progress_bars()  # one bar per split saved says nothing to a user
     src, out = Path(data_dir), Path(out)
     splits = datasets.load_from_disk(str(src / "grasps"))
     if not hasattr(splits, "keys"):

@@ -39,7 +39,7 @@ def test_shipped_configs_load():
         64, 100_000, "bf16", True,
     )  # fmt: skip
     assert paper.data.position_dropout == 0.5
-    for name in ("cpu", "tiny"):
+    for name in ("cpu", "tiny", "self_train"):
         load_config(REPO / "configs" / f"{name}.yaml")
 
 

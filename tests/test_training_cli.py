@@ -141,6 +141,15 @@ def test_probe_design_names_what_a_run_was_trained_with(tmp_path):
     (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
     assert design(tmp_path) == ("solved29, bin label sigma 1, position dropout 0, w/o ER", 900)
     assert design(tmp_path / "missing") == ("?", None)
+    # a fine-tune names what it started from; its steps are on top of that model's
+    cfg["train"].update(init_from="runs/self/ft1", steps=300)
+    (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
+    assert design(tmp_path) == ("solved29, bin label sigma 1, position dropout 0, w/o ER, "
+                                "fine-tuned from ft1", "+300")  # fmt: skip
+    ckpt = tmp_path / "checkpoints" / "000100" / "pretrained_model"
+    ckpt.mkdir(parents=True)
+    (ckpt / "run_config.yaml").write_text(yaml.safe_dump(cfg))
+    assert design(ckpt)[1] == "+100 of 300"
 
 
 def test_an_actions_first_model_trains_samples_and_steers(tmp_path, capsys):

@@ -35,6 +35,7 @@ DESIGN_KEYS = (
     ("data", "grasp_type_prompt", 0.0),
     ("model", "contact_patches", 0),
     ("model", "actions_first", False),
+    ("train", "init_from", None),  # a fine-tune: its steps are on top of that model's
 )
 
 
@@ -71,6 +72,9 @@ def design(model_dir: str | Path) -> tuple[str, int | str | None]:
             parts.append(str(value))
         elif key == "with_contacts":
             parts.append("w/o ER")
+        elif key == "init_from":
+            name = "the shipped model" if value == "default" else Path(value).name
+            parts.append(f"fine-tuned from {name}")
         elif key == "shuffle_contacts":
             parts.append(f"contact order shuffled {float(value):g}")
         elif isinstance(value, bool):
@@ -79,12 +83,13 @@ def design(model_dir: str | Path) -> tuple[str, int | str | None]:
             parts.append(f"{key.replace('_', ' ')} {value:g}" if isinstance(value, float)
                          else f"{key.replace('_', ' ')} {value}")  # fmt: skip
     steps = (cfg.get("train") or {}).get("steps")
+    plus = "+" if (cfg.get("train") or {}).get("init_from") else ""
     folder = Path(model_dir)
     if folder.name == "pretrained_model" and folder.parent.name.isdigit():
         done = int(folder.parent.name)  # a checkpoint of the run: its own step
         if steps is not None and done != steps:
-            return ", ".join(parts), f"{done} of {steps}"
-    return ", ".join(parts), steps
+            return ", ".join(parts), f"{plus}{done} of {steps}"
+    return ", ".join(parts), f"{plus}{steps}" if plus and steps is not None else steps
 
 
 def _mm(v) -> str:
