@@ -24,32 +24,34 @@ model:
   pointer_sigma: 0.003
   pointer_relative: true
   contact_patches: 16
+  actions_first: false
 data:
   split: train
   with_contacts: true
-  shuffle_contacts: true
+  shuffle_contacts: 1.0
   position_dropout: 0.0
   rotation_augment: none
   grasp_type_prompt: 0.0
 optim:
-  lr: 0.001
+  lr: 0.0003
   betas:
   - 0.9
   - 0.95
   eps: 1.0e-08
   weight_decay: 1.0e-10
-  warmup_steps: 100
+  warmup_steps: 20
   scheduler: cosine
   grad_clip: 1.0
 train:
-  steps: 900
+  steps: 300
   batch_size: 16
   grad_accum: 1
   mixed_precision: 'no'
   gradient_checkpointing: false
   seed: 0
   log_every: 10
-  save_every: 250
+  save_every: 100
   keep_checkpoints: 2
-  num_threads: 1
+  num_threads: 2
   bin_label_sigma: 1.0
+  init_from: runs/self/ft1
