@@ -14,8 +14,11 @@ of the dataset whose train split also holds each sample that held (its grasp, it
 annotated in MuJoCo, its prompt), --repeat times each. Fine-tune the model on it:
 
   dexter prep self --model MODEL --data DATA --out DATA_SELF
-  dexter train --config MODEL/run_config.yaml --data DATA_SELF --output-dir RUN \\
-      train.init_from=MODEL train.steps=300 optim.lr=3e-4 optim.warmup_steps=20
+  dexter train --config configs/self_train.yaml --data DATA_SELF --output-dir RUN \\
+      train.init_from=MODEL
+
+(configs/self_train.yaml is the shipped model's configuration with a short fine-tuning
+schedule; for another model, use its run_config.yaml with a schedule of that kind.)
 
 The model's answers that hold become its targets, so its probability moves onto the answers it
 writes that hold (expert iteration); the data engine's grasps stay in the split. Only the train
@@ -34,13 +37,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--data", type=Path, required=True, help="dataset folder to grow")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
-    parser.add_argument("--rows", type=int, default=800, help="training prompts to sample on")
-    parser.add_argument("--samples", type=int, default=8, help="raw samples per prompt")
+    parser.add_argument("--rows", type=int, default=800, help="training prompts to sample on (800)")
+    parser.add_argument("--samples", type=int, default=8, help="raw samples per prompt (8)")
     parser.add_argument(
-        "--repeat", type=int, default=2, help="times each holding sample is added to train"
+        "--repeat", type=int, default=2, help="times each holding sample is added to train (2)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="the draw of prompts and samples")
-    parser.add_argument("--workers", type=int, default=2, help="simulation worker processes")
+    parser.add_argument("--seed", type=int, default=0, help="the draw of prompts and samples (0)")
+    parser.add_argument("--workers", type=int, default=2, help="simulation worker processes (2)")
     parser.add_argument(
         "--work",
         type=Path,

@@ -15,7 +15,9 @@ DESCRIPTION = """Train a DextER grasp model.
   dexter train --output-dir RUN --data DATA_DIR --resume      # continue after a kill
 
 Overrides are section.key=value (sections: model, data, optim, train), e.g. optim.lr=3e-4
-train.steps=2000 data.with_contacts=false (the w/o-ER ablation). With --resume and no --config,
+train.steps=2000 data.with_contacts=false (the w/o-ER ablation), train.init_from=MODEL (start
+from a trained model's weights and processor: fine-tuning, e.g. on `dexter prep self` data with
+configs/self_train.yaml; MODEL may be "default"). With --resume and no --config,
 the run's own run_config.yaml is used. Checkpoints: RUN/checkpoints/<step>/ and
 RUN/checkpoints/last; loss log: RUN/train_log.jsonl. For several processes or GPUs, start it
 with `torchrun --nproc_per_node N $(which dexter) train ...` (CPU: gloo) or `accelerate launch
