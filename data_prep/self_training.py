@@ -30,12 +30,13 @@ import numpy as np
 from tqdm import tqdm
 
 from data_prep.contacts import annotate_grasps
-from dexter_lm.dataset.load import load_grasp_dataset
+from dexter_lm.dataset.load import dataset_layout, load_grasp_dataset
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
+from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.io.atomic import atomic_write_text
 from eval.api import evaluate_grasps
@@ -135,15 +136,17 @@ def self_samples(
     verdict = {g["grasp_id"]: bool(g.get("success")) for g in info["grasps"]}
     held = [j for j, gid in enumerate(ids) if verdict.get(gid)]
     t2 = time.perf_counter()
+    layout = dataset_layout(data_dir)  # rows are stored in the dataset's own layout
+    encoded = get_layout(layout).encode(Grasp(np.asarray(qpos)[held])) if held else []
     out = []
-    for j in held:
+    for n, j in enumerate(held):
         r = drawn[at[j]]
         gc = annotate_grasps(np.asarray(qpos[j])[None], pieces[r["object_id"]])[0]
         out.append({
             "grasp_id": ids[j], "object_id": r["object_id"],
             "base_object_id": r.get("base_object_id") or r["object_id"],
             "category": r.get("category") or "", "scale": float(r.get("scale") or 1.0),
-            "layout": "dexter29", "grasp": [float(x) for x in qpos[j]],
+            "layout": layout, "grasp": [float(x) for x in encoded[n]],
             "pregrasp": [], "squeeze": [],
             "contacts": [{"link": k, "point": [float(x) for x in p]} for k, p in gc.contacts],
             "contact_points": [{"link": k, "points": gc.points[k].tolist()} for k in gc.links],
