@@ -92,6 +92,9 @@ def self_samples(
     splits, objects = load_grasp_dataset(data_dir)
     train = splits["train"] if hasattr(splits, "keys") else splits
     if "source" in train.column_names:  # a grown dataset: prompts of its own rows only once
+        import datasets
+
+        datasets.disable_progress_bars()  # a bar for a filter of a few thousand rows is noise
         train = train.filter(lambda s: s != SOURCE, input_columns="source")
     drawn = draw_rows(train, rows, seed)
     pieces: dict[str, list] = {}
