@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from data_prep.contacts import annotate_grasps
+from data_prep.dataset.build import replace_dir
 from dexter_lm.dataset.load import dataset_layout, load_grasp_dataset
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
@@ -213,16 +214,7 @@ def write_self_dataset(
             f"{repeat} times each (source `{SOURCE}`; `meta/info.json`, `{INFO_KEY}`).\n"
         )
         atomic_write_text(tmp / "README.md", text)
-        if out.exists():
-            if not (out / "meta" / "info.json").is_file() and any(out.iterdir()):
-                raise ValueError(f"--out: {out} exists and is not a dexter-lm dataset; "
-                                 "not replacing it")  # fmt: skip
-            old = out.with_name(f".{out.name}.old{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
+        replace_dir(tmp, out)  # a non-dataset folder at out is refused, not replaced
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)

@@ -323,7 +323,7 @@ def _object_rows(clouds: dict[str, ObjectCloud]) -> dict[str, list]:
     return cols
 
 
-def _replace_dir(tmp: Path, out: Path) -> None:
+def replace_dir(tmp: Path, out: Path) -> None:
     """Move the finished ``tmp`` to ``out``; an existing dataset there is replaced."""
     if out.exists():
         if not (out / "meta" / "info.json").is_file() and any(out.iterdir()):
@@ -411,7 +411,7 @@ def build_dataset(
         }
         _write_json(tmp / "meta" / "info.json", info)
         write_card(tmp / "README.md", info, stats, by_split)
-        _replace_dir(tmp, out)
+        replace_dir(tmp, out)
     except BaseException:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
