@@ -32,13 +32,13 @@ from tqdm import tqdm
 from data_prep.contacts import annotate_grasps
 from data_prep.dataset.build import replace_dir
 from dexter_lm.dataset.load import dataset_layout, load_grasp_dataset
+from dexter_lm.dataset.rows import draw_rows, rows_table
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
-from dexter_lm.grasp.table import GraspTable
 from dexter_lm.io.atomic import atomic_write_text
 from eval.api import evaluate_grasps
 from eval.protocols import ProtocolConfig
@@ -58,12 +58,6 @@ class SelfSamples:
     prompts: int
     rows_with_hold: int
     seconds: dict[str, float]
-
-
-def draw_rows(split, n: int, seed: int) -> list[dict]:
-    """``n`` rows of ``split`` drawn with ``seed`` (all of them when it has fewer)."""
-    idx = np.random.default_rng(seed).permutation(len(split))[:n]
-    return [split[int(i)] for i in sorted(idx)]
 
 
 def _level(row: dict) -> int:
@@ -121,14 +115,9 @@ def self_samples(
     bar.close()
     t_sample = time.perf_counter() - t0
     ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]
-    table = GraspTable(
-        grasps=Grasp(np.asarray(qpos)),
-        object_id=[drawn[i]["object_id"] for i in at],
-        object_path=[objects[drawn[i]["object_id"]].mesh_path for i in at],
-        object_scale=np.array([objects[drawn[i]["object_id"]].scale for i in at]),
-        grasp_id=ids,
-        source=SOURCE,
-    )
+    # no grasp type: a sample's type is not its prompt row's
+    table = rows_table([drawn[i] for i in at], np.asarray(qpos), objects, SOURCE,
+                       grasp_types=[None] * len(at), grasp_ids=ids)  # fmt: skip
     t1 = time.perf_counter()
     log(f"judging {len(ids)} samples of {len(drawn)} prompts (force protocol, {workers} workers)")
     # ending a load direction once the drop is certain changes no verdict and makes the

@@ -139,6 +139,30 @@ def test_save_load_equality(built):
         assert ex["points"].shape == (300, 3) and ex["action"].shape == (29,)
 
 
+def test_drawn_rows_and_their_grasp_table(built):
+    from dexter_lm.dataset.rows import draw_rows, rows_table
+
+    table, out, _ = built
+    dd, objects = load_grasp_dataset(out)
+    train = dd["train"]
+    rows = draw_rows(train, 5, seed=7)
+    ids = [r["grasp_id"] for r in rows]
+    assert ids == [r["grasp_id"] for r in draw_rows(train, 5, seed=7)]  # seeded
+    assert ids != [r["grasp_id"] for r in draw_rows(train, 5, seed=8)]
+    order = list(train["grasp_id"])
+    assert [order.index(g) for g in ids] == sorted(order.index(g) for g in ids)  # split order
+    assert len(draw_rows(train, 10_000, seed=7)) == len(train)  # all when it has fewer
+    q = np.asarray([r["grasp"] for r in rows])
+    t = rows_table(rows, q, objects, "dataset")
+    np.testing.assert_array_equal(t.grasps.qpos, q)
+    assert t.grasp_id == ids and t.grasp_type == [r["grasp_type"] for r in rows]
+    assert t.object_path == [objects[r["object_id"]].mesh_path for r in rows]
+    t2 = rows_table(rows, q, objects, "x", grasp_types=[None] * 5, grasp_ids=list("abcde"))
+    assert t2.grasp_type == [None] * 5 and t2.grasp_id == list("abcde")
+    with pytest.raises(ValueError, match="objects/ does not hold"):
+        rows_table([{**rows[0], "object_id": "nope"}], q[:1], objects, "x")
+
+
 def test_meta_stats_and_card(built):
     _, out, info = built
     meta = json.loads((out / "meta" / "info.json").read_text())

@@ -211,7 +211,7 @@ def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, 
     assert all(r["source"] == "self" and r["grasp_type"] is None for r in added)
     # each added grasp holds when judged again (the full protocol, no early end), and its
     # contacts are MuJoCo's: at least the links its annotation names touch within 5 mm
-    from dexter_lm.cli.experiments import rows_table
+    from dexter_lm.dataset.rows import rows_table
 
     table = rows_table(added, np.array([r["grasp"] for r in added]), objects, "self")
     again = evaluate_grasps(table, "force", config=ProtocolConfig("force"))

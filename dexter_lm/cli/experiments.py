@@ -39,10 +39,10 @@ from dexter_lm.cli.headline import (
     check_headline_markers,
     replace_marked_block,
 )
+from dexter_lm.dataset.rows import draw_rows, rows_table
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE, STEER_WITHIN
-from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.grasp.taxonomy import known_grasp_type
@@ -107,37 +107,6 @@ def partial_noisy_cloud(
 
 
 # --------------------------------------------------------------------------- methods
-def _rows(split, n: int, seed: int) -> list[dict]:
-    idx = np.random.default_rng(seed).permutation(len(split))[:n]
-    return [split[int(i)] for i in sorted(idx)]
-
-
-def rows_table(
-    rows: list[dict],
-    qpos: np.ndarray,
-    objects,
-    source: str,
-    contacts=None,
-    grasp_types=None,
-    grasp_ids=None,
-) -> GraspTable:
-    """A grasp table of ``qpos``, grasp i on dataset row ``rows[i]``'s object, with that row's
-    id, category, instruction and grasp type (``grasp_types`` / ``grasp_ids`` in their place
-    when given: several samples of one row need ids of their own)."""
-    return GraspTable(
-        grasps=Grasp(np.asarray(qpos)),
-        object_id=[r["object_id"] for r in rows],
-        object_path=[objects[r["object_id"]].mesh_path for r in rows],
-        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-        grasp_id=[r["grasp_id"] for r in rows] if grasp_ids is None else list(grasp_ids),
-        category=[r["category"] for r in rows],
-        contacts=contacts,
-        instruction=[r["instruction"] for r in rows],
-        grasp_type=[r["grasp_type"] for r in rows] if grasp_types is None else list(grasp_types),
-        source=source,
-    )
-
-
 class ObjectCache:
     """Each dataset object's :class:`GraspObject` (cloud, normals, convex pieces and their
     compiled proximity), built once per run."""
@@ -395,7 +364,7 @@ def run_results(
         if split not in splits or len(splits[split]) == 0:
             continue
         bar.set_postfix_str(split)
-        rows = _rows(splits[split], per_split, seed)
+        rows = draw_rows(splits[split], per_split, seed)
         ref = rows_table(rows, np.asarray([r["grasp"] for r in rows]), objects, "dataset")
         methods: dict[str, tuple[np.ndarray, dict | None]] = {}
         q, _, parse = gen(model, processor, rows, objects, seed=seed, temperature=temperature)
@@ -490,7 +459,7 @@ def run_results(
     # robustness: partial + noisy clouds vs full, zero-shot
     if "unseen_obj" in splits and len(splits["unseen_obj"]):
         bar.set_postfix_str("robustness")
-        rows = _rows(splits["unseen_obj"], robust_rows, seed + 1)
+        rows = draw_rows(splits["unseen_obj"], robust_rows, seed + 1)
         rng = np.random.default_rng(seed)
         clouds = [
             partial_noisy_cloud(np.asarray(objects[r["object_id"]].points, np.float64), rng)

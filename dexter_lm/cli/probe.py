@@ -35,8 +35,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from dexter_lm.cli.experiments import rows_table
 from dexter_lm.dataset import load_grasp_dataset
+from dexter_lm.dataset.rows import draw_rows, rows_table
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
@@ -46,12 +46,6 @@ from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
 
 PROBE_SPLITS = ("seen_val", "unseen_obj")
-
-
-def probe_rows(split, n: int, seed: int = 0) -> list[dict]:
-    """The probe's fixed rows of a split: a seeded subset, in dataset order."""
-    idx = np.random.default_rng(seed).permutation(len(split))[:n]
-    return [split[int(i)] for i in sorted(idx)]
 
 
 def _contacts(row) -> list[tuple[str, np.ndarray]]:
@@ -315,14 +309,14 @@ def run_probe(
         for oid, g in zip(ds["object_id"], ds["grasp"]):
             references.setdefault(oid, []).append(g)
         references = {k: np.asarray(v, np.float64) for k, v in references.items()}
-        tf_rows_of = probe_rows(ds, tf_rows, seed)
+        tf_rows_of = draw_rows(ds, tf_rows, seed)
         tf, tf_q = teacher_forced(model, processor, tf_rows_of, objects)
         # the teacher-forced answers judged too: how often the model's own action tokens hold
         # when the contacts (and patches) are the reference's
         held = judge(tf_q, tf_rows_of, objects, out / split / "teacher_forced", workers)
         tf["success"] = held["success_rate"]
         tf["reasons"] = held.get("reasons")
-        smp = sampled(model, processor, probe_rows(ds, rows, seed), objects, references,
+        smp = sampled(model, processor, draw_rows(ds, rows, seed), objects, references,
                       out / split, workers, refine, seed, action_temperature,
                       position_temperature, samples)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}

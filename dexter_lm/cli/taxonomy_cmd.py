@@ -146,9 +146,10 @@ def run(args: argparse.Namespace) -> int:
     from tqdm.auto import tqdm
 
     from dexter_lm.cli.convert_cmd import dataset_table
-    from dexter_lm.cli.experiments import ObjectCache, rows_table
+    from dexter_lm.cli.experiments import ObjectCache
     from dexter_lm.cli.generate_cmd import trained_with_grasp_types
     from dexter_lm.dataset import load_grasp_dataset
+    from dexter_lm.dataset.rows import rows_table
     from dexter_lm.generation import GenerationOptions, generate_grasps, load_model
     from dexter_lm.grasp.opposition import convert_table, gripper_steering
     from dexter_lm.grasp.table import write_grasp_table
