@@ -163,6 +163,30 @@ def test_drawn_rows_and_their_grasp_table(built):
         rows_table([{**rows[0], "object_id": "nope"}], q[:1], objects, "x")
 
 
+def test_a_table_of_dataset_rows_written_elsewhere_finds_its_meshes(built, tmp_path, monkeypatch):
+    # a dataset read from a relative path (or built before its mesh paths were stored
+    # absolute) has relative mesh paths; a written table resolves them against its own folder
+    import dataclasses
+    import os
+
+    from dexter_lm.dataset.rows import draw_rows, rows_table
+    from dexter_lm.grasp.table import read_grasp_table
+
+    _, out, _ = built
+    dd, objects = load_grasp_dataset(out)
+    assert all(os.path.isabs(c.mesh_path) for c in objects.values())  # stored absolute
+    monkeypatch.chdir(out.parent)
+    rel = {k: dataclasses.replace(c, mesh_path=os.path.relpath(c.mesh_path)) for k, c in
+           objects.items()}  # fmt: skip
+    rows = draw_rows(dd["train"], 3, seed=0)
+    t = rows_table(rows, np.asarray([r["grasp"] for r in rows]), rel, "dataset")
+    back = read_grasp_table(write_grasp_table(tmp_path / "deep" / "er" / "t.parquet", t))
+    assert [os.path.realpath(p) for p in back.object_path] == [
+        os.path.realpath(objects[r["object_id"]].mesh_path) for r in rows
+    ]
+    assert all(os.path.isfile(p) for p in back.object_path)
+
+
 def test_meta_stats_and_card(built):
     _, out, info = built
     meta = json.loads((out / "meta" / "info.json").read_text())

@@ -14,6 +14,7 @@ dataset stores one cloud per **instance** ``(object_id, scale)``, once, keyed by
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +57,7 @@ def cloud_from_mesh(
         object_id=object_id,
         category=category,
         scale=float(scale),
-        mesh_path=str(mesh_path),
+        mesh_path=os.path.abspath(mesh_path),  # absolute: read from any folder
         points=points,
         normals=normals,
         part_ids=np.full(len(points), UNKNOWN_PART, dtype=np.int16),
@@ -74,7 +75,9 @@ def cloud_from_store(store, object_id: str, scale: float, category: str | None) 
         object_id=object_id,
         category=category or meta["category"],
         scale=float(scale),
-        mesh_path=str(folder / "convex.obj"),  # what the simulator collides: convex pieces
+        # what the simulator collides (convex pieces); absolute, so a dataset read from another
+        # folder, or copied (dexter prep self), still finds it
+        mesh_path=os.path.abspath(folder / "convex.obj"),
         points=(np.asarray(points, np.float64) * scale).astype(np.float32),
         normals=np.asarray(normals, np.float32),
         part_ids=np.asarray(parts, np.int16),

@@ -106,8 +106,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 def dataset_table(path: Path, splits: list[str] | None):
     """The grasps of a dataset folder's splits as one grasp table (objects by mesh path)."""
     from dexter_lm.dataset import load_grasp_dataset
-    from dexter_lm.grasp.grasp import Grasp
-    from dexter_lm.grasp.table import GraspTable
+    from dexter_lm.dataset.rows import rows_table
 
     ds, objects = load_grasp_dataset(path)
     names = list(ds.keys()) if hasattr(ds, "keys") else ["train"]
@@ -126,15 +125,8 @@ def dataset_table(path: Path, splits: list[str] | None):
     missing = sorted({r["object_id"] for r in rows} - set(objects))
     if missing:
         raise ValueError(f"grasps: {path}: object {missing[0]!r} is not in its objects/")
-    return GraspTable(
-        grasps=Grasp(np.asarray([r["grasp"] for r in rows], dtype=np.float64)),
-        object_id=[r["object_id"] for r in rows],
-        object_path=[objects[r["object_id"]].mesh_path for r in rows],
-        object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
-        grasp_id=[r["grasp_id"] for r in rows],
-        grasp_type=[r.get("grasp_type") for r in rows],
-        source="dataset",
-    )
+    qpos = np.asarray([r["grasp"] for r in rows], dtype=np.float64)
+    return rows_table(rows, qpos, objects, "dataset")
 
 
 def group_name(label: str | None, conv) -> str:

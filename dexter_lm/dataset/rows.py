@@ -7,6 +7,7 @@ rows here, so one seed names the same rows in each of them.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -38,11 +39,15 @@ def rows_table(
     missing = sorted({r["object_id"] for r in rows} - set(objects))
     if missing:
         raise ValueError(f"rows name objects the dataset's objects/ does not hold: {missing[:5]}")
+    # absolute paths: a written table resolves a relative one against its own folder, while a
+    # dataset built before its paths were stored absolute holds them relative to the build's
+    # working folder
+    paths = [os.path.abspath(objects[r["object_id"]].mesh_path) for r in rows]
     types = [r.get("grasp_type") for r in rows] if grasp_types is None else list(grasp_types)
     return GraspTable(
         grasps=Grasp(np.asarray(qpos)),
         object_id=[r["object_id"] for r in rows],
-        object_path=[objects[r["object_id"]].mesh_path for r in rows],
+        object_path=paths,
         object_scale=np.array([objects[r["object_id"]].scale for r in rows]),
         grasp_id=[r["grasp_id"] for r in rows] if grasp_ids is None else list(grasp_ids),
         category=[r.get("category") for r in rows],
