@@ -483,6 +483,10 @@ def test_taxonomy_agreement():
     assert a["within"] and not a["vf_within"]
     assert a["vf_angle_deg"] == pytest.approx(np.degrees(0.3))
     assert a["vf_centre_cm"] == pytest.approx(100 * np.linalg.norm((vf1 + vf2) / 2))
+    # where the opposition lands: OP1 and OP2 against the prompt's jaws (at x = -2 and +2 cm)
+    assert a["mode"] == "pad" and a["op1_cm"] == pytest.approx(1.0)
+    assert a["op2_cm"] == pytest.approx(100 * np.linalg.norm(vf2 - [0.02, 0, 0]))
+    assert a["normal_deg"] == pytest.approx(0.0)  # its contact vector is the prompt's axis
     assert not agreement(prompt, Conversion("Tripod", None, opp, back), 10.0, 1.5)["within"]
     failed = Conversion("Tripod", OPPOSITION["Tripod"], reason="no_reference_contact")
     assert agreement(prompt, failed, 15.0, 1.5) == {
@@ -492,7 +496,7 @@ def test_taxonomy_agreement():
 
 
 def test_taxonomy_summary_per_type(tmp_path):
-    from dexter_lm.cli.taxonomy_cmd import _per_type, summary_markdown
+    from dexter_lm.cli.taxonomy_cmd import _by_mode, _per_type, summary_markdown
 
     def arm(within, success, fidelity):
         return {"within": within, "success": success, "type_fidelity": fidelity}
@@ -519,6 +523,28 @@ def test_taxonomy_summary_per_type(tmp_path):
               "per_type": per_type}  # fmt: skip
     text = summary_markdown(report)
     assert "| gripper | 50.0 % | 25.0 % | 100.0 % | 12.00 | 0.50 | 75.0 % | – | 0.90 |" in text
+    assert "Where the opposition lands" not in text  # a report from before it was measured
+
+    # by the opposition of the row's own grasp: medians over the grasps that convert
+    def landed(within, op1, mode="pad", converted=True):
+        return {"within": within, "converted": converted, "mode": mode, "op1_cm": op1,
+                "op2_cm": 2 * op1, "normal_deg": 10 * op1}  # fmt: skip
+
+    rows = [
+        {"grasp_type": "Tripod", "dataset": landed(True, 0.0), "gripper": landed(True, 1.0)},
+        {"grasp_type": "Tripod", "dataset": landed(True, 0.0), "gripper": landed(False, 3.0)},
+        {"grasp_type": "Medium Wrap", "dataset": landed(True, 0.0, "palm"),
+         "gripper": {"within": False, "converted": False}},
+    ]  # fmt: skip
+    by_mode = _by_mode(rows, ["gripper", "dataset"])
+    assert by_mode["gripper"]["pad"] == {"n": 2, "converted": 2, "within": 0.5,
+                                         "op1_cm_median": 2.0, "op2_cm_median": 4.0,
+                                         "normal_deg_median": 20.0}  # fmt: skip
+    assert by_mode["gripper"]["palm"]["converted"] == 0
+    assert by_mode["gripper"]["palm"]["op1_cm_median"] is None
+    text = summary_markdown({**report, "by_mode": by_mode})
+    assert "| gripper | pad | 2 | 2 | 50.0 % | 2.00 | 4.00 | 20.00 |" in text
+    assert "| gripper | palm | 1 | 0 | 0.0 % | – | – | – |" in text
     assert "| Tripod | 2 | 50.0 % / 100.0 % | 100.0 % / 50.0 % |" in text
     assert "≤ 15° from the prompting gripper's closing axis" in text
     # --docs: the command and the tables, between the page's markers; a page without them is

@@ -110,7 +110,9 @@ def check_arguments(args: argparse.Namespace) -> None:
 def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> dict:
     """How a generated grasp sits against the gripper that prompted it: its two-point
     opposition (the gripper pose it converts to: closing axis OP1 → OP2 and centre;
-    ``angle_deg``, ``centre_cm``, ``within``) and its virtual-finger line (reference contact →
+    ``angle_deg``, ``centre_cm``, ``within``; where OP1 and OP2 land against the gripper's
+    jaws, ``op1_cm`` / ``op2_cm``, and its contact vector's angle to the closing axis,
+    ``normal_deg``) and its virtual-finger line (reference contact →
     opposing fingers' centroid and their midpoint; ``vf_*``, which also counts the
     conversion's own deviation from that line)."""
     from dexter_lm.grasp.opposition import axis_angle_deg
@@ -123,10 +125,19 @@ def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> di
     centre = float(np.linalg.norm(g.position - gripper.position)) * 100
     vf_angle = axis_angle_deg(o.original_axis, gripper.closing_axis)
     vf_centre = float(np.linalg.norm(o.original_centre - gripper.position)) * 100
+    jaw1, jaw2 = gripper.jaws
     return {
         "converted": True,
+        "mode": o.mode,
         "angle_deg": angle,
         "centre_cm": centre,
+        # where its opposition lands against the gripper's: each opposition point's distance to
+        # the gripper's jaw on its side, and the contact vector's angle to the closing axis
+        # (the axis follows it: a pad grasp's runs along the thumb's contact normal, a palm
+        # grasp's along the palm's)
+        "op1_cm": float(np.linalg.norm(o.op1 - jaw1)) * 100,
+        "op2_cm": float(np.linalg.norm(o.op2 - jaw2)) * 100,
+        "normal_deg": axis_angle_deg(o.normal, gripper.closing_axis),
         "within": bool(angle <= max_angle and centre <= max_centre_cm),
         "vf_angle_deg": vf_angle,
         "vf_centre_cm": vf_centre,
@@ -257,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
                 "success": bool(v.get("success")),
                 "type_fidelity": (v.get("metrics") or {}).get("type_fidelity"),
             }
+    report["by_mode"] = _by_mode(per_row, arms)
     report["per_type"] = _per_type(per_row, arms)
     report["per_row"] = per_row
     atomic_write_json(args.out / "taxonomy.json", report)
@@ -271,6 +283,32 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote the tables into {args.docs}")
     print(json.dumps({"out": str(args.out), "rows": len(rows)}))
     return 0
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def _by_mode(per_row: list[dict], arms: list[str]) -> dict:
+    """Per arm and opposition of the row's own grasp (pad or palm, as it converted to the
+    prompting gripper): within, and the medians of where the converted grasps' opposition
+    points and contact vectors land."""
+    out: dict = {}
+    for arm in arms:
+        for mode in ("pad", "palm"):
+            rs = [r[arm] for r in per_row if r["dataset"].get("mode") == mode]
+            if not rs:
+                continue
+            conv = [x for x in rs if x.get("converted")]
+            out.setdefault(arm, {})[mode] = {
+                "n": len(rs),
+                "converted": len(conv),
+                "within": _rate(x["within"] for x in rs),
+                **{f"{k}_median": _median(x.get(k) for x in conv)
+                   for k in ("op1_cm", "op2_cm", "normal_deg")},
+            }  # fmt: skip
+    return out
 
 
 def _per_type(per_row: list[dict], arms: list[str]) -> dict:
@@ -318,6 +356,24 @@ def summary_markdown(report: dict) -> str:
             f"{f(a['centre_cm_median'])} | {f(a['success_force'], True)} | "
             f"{f(a['type_fidelity'], True)} | {f(a['naturalness'])} |"
         )
+    if report.get("by_mode"):
+        lines += [
+            "",
+            "Where the opposition lands, by the type's opposition (medians over the grasps that "
+            "convert): OP1 / OP2 = each opposition point's distance to the gripper's jaw on its "
+            "side; contact vector = its angle to the gripper's closing axis (a pad grasp's axis "
+            "runs along the thumb's contact normal, a palm grasp's along the palm's)",
+            "",
+            "| arm | opposition | rows | converted | within | OP1 cm | OP2 cm | contact vector ° |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for arm, modes in report["by_mode"].items():
+            for mode, m in modes.items():
+                lines.append(
+                    f"| {arm} | {mode} | {m['n']} | {m['converted']} | {f(m['within'], True)} | "
+                    f"{f(m['op1_cm_median'])} | {f(m['op2_cm_median'])} | "
+                    f"{f(m['normal_deg_median'])} |"
+                )
     arms = list(report["arms"])
     lines += [
         "",
