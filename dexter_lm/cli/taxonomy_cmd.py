@@ -133,8 +133,8 @@ def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> di
         "centre_cm": centre,
         # where its opposition lands against the gripper's: each opposition point's distance to
         # the gripper's jaw on its side, and the contact vector's angle to the closing axis
-        # (the axis follows it: a pad grasp's runs along the thumb's contact normal, a palm
-        # grasp's along the palm's)
+        # (the axis follows it: a palm grasp's is the palm contact's normal, a pad grasp's the
+        # thumb contact's normal turned into the plane of the opposing fingers' web)
         "op1_cm": float(np.linalg.norm(o.op1 - jaw1)) * 100,
         "op2_cm": float(np.linalg.norm(o.op2 - jaw2)) * 100,
         "normal_deg": axis_angle_deg(o.normal, gripper.closing_axis),
@@ -361,8 +361,10 @@ def summary_markdown(report: dict) -> str:
             "",
             "Where the opposition lands, by the type's opposition (medians over the grasps that "
             "convert): OP1 / OP2 = each opposition point's distance to the gripper's jaw on its "
-            "side; contact vector = its angle to the gripper's closing axis (a pad grasp's axis "
-            "runs along the thumb's contact normal, a palm grasp's along the palm's)",
+            "side; contact vector = the surface normal at its reference contact (the thumb's or "
+            "the palm's), against the gripper's closing axis (a palm grasp's axis is that "
+            "normal, a pad grasp's that normal turned into the plane of the opposing fingers' "
+            "web)",
             "",
             "| arm | opposition | rows | converted | within | OP1 cm | OP2 cm | contact vector ° |",
             "|---|---|---|---|---|---|---|---|",
