@@ -43,7 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--repeat", type=int, default=2, help="times each holding sample is added to train (2)"
     )
     parser.add_argument("--seed", type=int, default=0, help="the draw of prompts and samples (0)")
-    parser.add_argument("--workers", type=int, default=2, help="simulation worker processes (2)")
+    parser.add_argument(
+        "--workers", type=int, default=2,
+        help="processes for sampling (forked: the same samples as one) and judging (2)",
+    )  # fmt: skip
     parser.add_argument(
         "--work",
         type=Path,

@@ -40,6 +40,7 @@ from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.io.atomic import atomic_write_text
+from dexter_lm.parallel import fork_map
 from eval.api import evaluate_grasps
 from eval.protocols import ProtocolConfig
 
@@ -81,8 +82,9 @@ def self_samples(
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> SelfSamples:
-    """Sample ``samples`` raw grasps on each of ``rows`` training rows of ``data_dir``, judge
-    them (force protocol; its verdicts are resumed from ``work_dir/judge`` after a kill), and
+    """Sample ``samples`` raw grasps on each of ``rows`` training rows of ``data_dir`` (over
+    ``workers`` forked processes: the same samples as one), judge them (force protocol, on
+    ``workers`` processes; its verdicts are resumed from ``work_dir/judge`` after a kill), and
     return the holding ones as rows of the dataset schema."""
     splits, objects = load_grasp_dataset(data_dir)
     train = splits["train"] if hasattr(splits, "keys") else splits
@@ -92,26 +94,36 @@ def self_samples(
         datasets.disable_progress_bars()  # a bar for a filter of a few thousand rows is noise
         train = train.filter(lambda s: s != SOURCE, input_columns="source")
     drawn = draw_rows(train, rows, seed)
-    pieces: dict[str, list] = {}
-    qpos, at = [], []
-    t0 = time.perf_counter()
-    bar = tqdm(drawn, desc="sample", unit="prompt", disable=not progress)
-    for i, r in enumerate(bar):
-        oid = r["object_id"]
-        if oid not in objects:
-            raise ValueError(f"{data_dir}: train row {r['grasp_id']!r} names object {oid!r}, "
-                             "which objects/ does not hold")  # fmt: skip
-        c = objects[oid]
-        if oid not in pieces:
-            pieces[oid] = load_convex_pieces(c.mesh_path, c.scale)
-        go = GraspObject(c.points, c.normals, pieces[oid])
+    missing = sorted({r["object_id"] for r in drawn} - set(objects))
+    if missing:
+        raise ValueError(f"{data_dir}: train rows name objects {missing[:5]}, which objects/ "
+                         "does not hold")  # fmt: skip
+    # every object's scene before any work, so that forked workers inherit them
+    pieces = {o: load_convex_pieces(objects[o].mesh_path, objects[o].scale)
+              for o in sorted({r["object_id"] for r in drawn})}  # fmt: skip
+    scenes = {o: GraspObject(objects[o].points, objects[o].normals, p) for o, p in pieces.items()}
+
+    def one(i: int) -> np.ndarray:
+        r = drawn[i]
+        # each prompt has its own seed, so which worker samples it changes nothing
         row_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
         options = GenerationOptions(num_samples=samples, refine=False, seed=row_seed,
                                     action_temperature=NUMERIC_TEMPERATURE,
                                     position_temperature=NUMERIC_TEMPERATURE)  # fmt: skip
-        res = generate_grasps(model, processor, go, r["instruction"], None, options).raw
-        qpos += list(res.grasps.qpos)
-        at += [i] * len(res.grasps.qpos)
+        res = generate_grasps(model, processor, scenes[r["object_id"]], r["instruction"], None,
+                              options).raw  # fmt: skip
+        return res.grasps.qpos
+
+    qpos, at = [], []
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(drawn), desc="sample", unit="prompt", disable=not progress)
+    step = 4 * max(1, workers)  # a few prompts per worker at a time, so that the bar moves
+    for start in range(0, len(drawn), step):
+        part = range(start, min(start + step, len(drawn)))
+        for i, q in zip(part, fork_map(one, part, workers, "prep self sampling worker")):
+            qpos += list(q)
+            at += [i] * len(q)
+        bar.update(len(part))
     bar.close()
     t_sample = time.perf_counter() - t0
     ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]

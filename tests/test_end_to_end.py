@@ -229,10 +229,15 @@ def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, 
     lines = log.read_text().splitlines(keepends=True)
     assert len(lines) == 32
     log.write_text("".join(lines[:10]))
-    assert main(args) == 0
+    # the rerun samples over two forked workers: the same samples as one process, so the kept
+    # verdicts still stand for them
+    assert args[-3:] == ["--workers", "1", "--no-progress"]
+    assert main([*args[:-3], "--workers", "2", "--no-progress"]) == 0
     assert len(log.read_text().splitlines()) == 32
     again_ds, _ = load_grasp_dataset(out)
     assert again_ds["train"]["grasp_id"] == after["train"]["grasp_id"]
+    np.testing.assert_array_equal(np.array(again_ds["train"]["grasp"]),
+                                  np.array(after["train"]["grasp"]))  # fmt: skip
     capsys.readouterr()
     assert main(["prep", "self", "--data", str(src), "--out", str(src)]) == 2
     assert "--out: is the --data folder" in capsys.readouterr().err
