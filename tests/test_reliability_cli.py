@@ -568,3 +568,23 @@ def test_eval_of_an_empty_table_says_so(tmp_path, capsys):
     assert code == 2 and "is empty (no rows): nothing to evaluate" in err
     info = json.dumps({"never": "written"})
     assert not (tmp_path / "e" / "eval_info.json").exists(), info
+
+
+def test_model_option_names_the_shipped_model_as_default(tmp_path):
+    # 'default' means the shipped model in every command's --model, as it does in
+    # train.init_from and dexter prep self; any other value is a path
+    import argparse
+    import importlib
+
+    from dexter_lm.cli import COMMANDS
+
+    data = ["--data", str(tmp_path)]
+    out = ["--out", str(tmp_path / "o")]
+    commands = (["probe", *data, *out], ["taxonomy", *data, *out], ["results", *data, *out],
+                ["demo", *out],
+                ["generate", "--object", "o.obj", "--instruction", "x", *out])  # fmt: skip
+    for argv in commands:
+        parser = argparse.ArgumentParser()
+        importlib.import_module(COMMANDS[argv[0]][0]).add_arguments(parser)
+        assert parser.parse_args([*argv[1:], "--model", "default"]).model is None, argv
+        assert parser.parse_args([*argv[1:], "--model", "runs/m"]).model == Path("runs/m"), argv

@@ -36,6 +36,14 @@ STEER_MAX_OFF_SURFACE_M = 0.02
 
 # -- models -------------------------------------------------------------------------------------
 
+DEFAULT_MODEL = "default"  # what ``--model`` may say for the shipped model, as elsewhere
+
+
+def model_option(value: str) -> Path | None:
+    """``--model``'s argparse type: a path, or None for ``default`` (the shipped model), the
+    name ``train.init_from`` and ``dexter prep self`` take for it too."""
+    return None if value == DEFAULT_MODEL else Path(value)
+
 
 def model_folder(path: Path | None) -> Path | None:
     """The folder holding the model's ``config.json`` among the places ``--model`` may point

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
+from dexter_lm.cli.checks import model_option
 from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.grasp.constants import POSE_DIM, STEER_WITHIN
 
@@ -57,7 +58,9 @@ INSTRUCTIONS = {
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("dexter_demo"), help="report folder")
-    parser.add_argument("--model", type=Path, default=None, help="model dir (default: shipped)")
+    parser.add_argument(
+        "--model", type=model_option, default=None, help="model dir (default: the shipped one)"
+    )
     parser.add_argument("--samples", type=int, default=8, help="grasps per instruction (8)")
     parser.add_argument("--objects", type=int, default=len(DEMO_OBJECTS), help="how many (6)")
     parser.add_argument(

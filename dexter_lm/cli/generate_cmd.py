@@ -58,7 +58,10 @@ MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", type=Path, default=None, help="model, checkpoint or run dir")
+    parser.add_argument(
+        "--model", type=checks.model_option, default=None,
+        help="model, checkpoint or run dir (default, or 'default': the shipped model)",
+    )  # fmt: skip
     parser.add_argument("--object", type=Path, required=True, help="mesh or point cloud file")
     parser.add_argument("--instruction", required=True, help="what the grasp is for")
     parser.add_argument(

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from dexter_lm.cli.checks import model_option
 from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 
 DESCRIPTION = """Measure a model quickly on fixed rows of a dataset's splits (default seen_val and
@@ -35,7 +36,9 @@ Examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument(
+        "--model", type=model_option, default=None, help="model (default: the shipped one)"
+    )
     parser.add_argument("--data", type=Path, default=None, help="dataset folder (required)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (required)")
     parser.add_argument("--splits", default="seen_val,unseen_obj", help="comma-separated")

@@ -7,6 +7,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from dexter_lm.cli.checks import model_option
 from dexter_lm.cli.headline import check_headline_markers
 from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.parallel import add_backend_arguments, backend_from_args, use_backend
@@ -40,7 +41,9 @@ Example:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, type=Path, help="dataset folder")
-    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument(
+        "--model", type=model_option, default=None, help="model (default: the shipped one)"
+    )
     parser.add_argument("--woer", type=Path, default=None, help="w/o-ER model for the ablation")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--per-split", type=int, default=30, help="held-out rows per split")

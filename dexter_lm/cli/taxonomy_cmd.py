@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dexter_lm.cli.checks import model_option
 from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
 from dexter_lm.io.paths import check_output_dir
 
@@ -50,7 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="unseen_obj", help="held-out split (unseen_obj)")
     parser.add_argument("--rows", type=int, default=80, help="rows drawn (seeded; default 80)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--model", type=Path, default=None, help="model (default: shipped)")
+    parser.add_argument(
+        "--model", type=model_option, default=None, help="model (default: the shipped one)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="evaluation workers (2)")
     parser.add_argument("--seed", type=int, default=0)
     add_temperature_arguments(parser)
