@@ -425,6 +425,17 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     judged = (many / split / "raw" / "results_force.jsonl").read_text().splitlines()
     assert got["n"] == 1 and got["samples"] == 3 and len(judged) == 3
     assert round(3 * got["success_raw"]) == sum(json.loads(j)["success"] for j in judged)
+    # rows sampled over two forked workers: the figures of one process
+    big = max(("seen_val", "unseen_obj", "train"), key=lambda s: len(splits.get(s, [])))
+    assert len(splits[big]) >= 2
+    figures = []
+    for w in ("1", "2"):
+        assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                     str(tmp_path / f"probe_w{w}"), "--splits", big, "--rows", "3",
+                     "--tf-rows", "1", "--samples", "2", "--workers", w]) == 0  # fmt: skip
+        probed = json.loads((tmp_path / f"probe_w{w}" / "probe.json").read_text())
+        figures.append(probed["splits"][big]["sampled"])
+    assert figures[0] == figures[1] and figures[0]["n"] == min(3, len(splits[big]))
     assert main(["probe", "--compare", str(many / "probe.json"), "--docs", str(doc)]) == 0
     row = next(line for line in doc.read_text().splitlines() if line.startswith("| probe_many"))
     assert row.endswith(" of 1 × 3 (T 0 / 0) |"), row

@@ -225,7 +225,7 @@ def sampled(
 
     # every row has its own seed, so the rows may be shared out over forked workers; a few
     # rows at a time, so that the bar moves
-    n_proc = workers if refine else 1
+    n_proc = workers
     done = []
     bar = tqdm(total=len(rows), desc=f"{out.name}: sample", unit="row")
     for start in range(0, len(rows), 2 * n_proc):

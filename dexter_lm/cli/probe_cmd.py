@@ -53,8 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--workers",
         type=int,
         default=2,
-        help="evaluation workers, and with --refine the processes the rows are refined in (2; "
-        "every row has its own seed, so the grasps are the same with any number)",
+        help="evaluation workers, and the forked processes the rows are sampled (and with "
+        "--refine refined) in (2; every row has its own seed, so the grasps are the same with "
+        "any number)",
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
