@@ -32,7 +32,7 @@ from tqdm import tqdm
 from data_prep.contacts import annotate_grasps
 from data_prep.dataset.build import replace_dir
 from dexter_lm.dataset.load import dataset_layout, load_grasp_dataset
-from dexter_lm.dataset.rows import draw_rows, rows_table
+from dexter_lm.dataset.rows import check_row_objects, draw_rows, rows_table
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
@@ -94,10 +94,7 @@ def self_samples(
         datasets.disable_progress_bars()  # a bar for a filter of a few thousand rows is noise
         train = train.filter(lambda s: s != SOURCE, input_columns="source")
     drawn = draw_rows(train, rows, seed)
-    missing = sorted({r["object_id"] for r in drawn} - set(objects))
-    if missing:
-        raise ValueError(f"{data_dir}: train rows name objects {missing[:5]}, which objects/ "
-                         "does not hold")  # fmt: skip
+    check_row_objects(drawn, objects, f"{data_dir}: train ")  # before any work
     # every object's scene before any work, so that forked workers inherit them
     pieces = {o: load_convex_pieces(objects[o].mesh_path, objects[o].scale)
               for o in sorted({r["object_id"] for r in drawn})}  # fmt: skip

@@ -106,7 +106,7 @@ def check_arguments(args: argparse.Namespace) -> None:
 def dataset_table(path: Path, splits: list[str] | None):
     """The grasps of a dataset folder's splits as one grasp table (objects by mesh path)."""
     from dexter_lm.dataset import load_grasp_dataset
-    from dexter_lm.dataset.rows import rows_table
+    from dexter_lm.dataset.rows import check_row_objects, rows_table
 
     ds, objects = load_grasp_dataset(path)
     names = list(ds.keys()) if hasattr(ds, "keys") else ["train"]
@@ -122,9 +122,7 @@ def dataset_table(path: Path, splits: list[str] | None):
     layouts = {r.get("layout") or "dexter29" for r in rows}
     if layouts != {"dexter29"}:
         raise ValueError(f"grasps: {path} is in layout {sorted(layouts)}; convert needs dexter29")
-    missing = sorted({r["object_id"] for r in rows} - set(objects))
-    if missing:
-        raise ValueError(f"grasps: {path}: object {missing[0]!r} is not in its objects/")
+    check_row_objects(rows, objects, f"grasps: {path}: ")
     qpos = np.asarray([r["grasp"] for r in rows], dtype=np.float64)
     return rows_table(rows, qpos, objects, "dataset")
 

@@ -225,12 +225,11 @@ def sampled(
 
     # every row has its own seed, so the rows may be shared out over forked workers; a few
     # rows at a time, so that the bar moves
-    n_proc = workers
     done = []
     bar = tqdm(total=len(rows), desc=f"{out.name}: sample", unit="row")
-    for start in range(0, len(rows), 2 * n_proc):
-        part = range(start, min(start + 2 * n_proc, len(rows)))
-        done += fork_map(one, part, n_proc, "probe worker")
+    for start in range(0, len(rows), 2 * workers):
+        part = range(start, min(start + 2 * workers, len(rows)))
+        done += fork_map(one, part, workers, "probe worker")
         bar.update(len(part))
     bar.close()
     # every row's samples, row by row (a row whose samples did not all parse has fewer)

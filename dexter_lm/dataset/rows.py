@@ -24,6 +24,17 @@ def draw_rows(split, n: int, seed: int) -> list[dict]:
     return [split[int(i)] for i in sorted(idx)]
 
 
+def check_row_objects(
+    rows: Sequence[dict], objects: Mapping[str, ObjectCloud], where: str = ""
+) -> None:
+    """ValueError (prefixed with ``where``) naming the objects ``rows`` name that ``objects``
+    does not hold."""
+    missing = sorted({r["object_id"] for r in rows} - set(objects))
+    if missing:
+        raise ValueError(f"{where}rows name objects the dataset's objects/ does not hold: "
+                         f"{missing[:5]}")  # fmt: skip
+
+
 def rows_table(
     rows: Sequence[dict],
     qpos: np.ndarray,
@@ -36,9 +47,7 @@ def rows_table(
     """A grasp table of ``qpos``, grasp i on dataset row ``rows[i]``'s object, with that row's
     id, category, instruction and grasp type (``grasp_types`` / ``grasp_ids`` in their place
     when given: several samples of one row need ids of their own)."""
-    missing = sorted({r["object_id"] for r in rows} - set(objects))
-    if missing:
-        raise ValueError(f"rows name objects the dataset's objects/ does not hold: {missing[:5]}")
+    check_row_objects(rows, objects)
     # absolute paths: a written table resolves a relative one against its own folder, while a
     # dataset built before its paths were stored absolute holds them relative to the build's
     # working folder
