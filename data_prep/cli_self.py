@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from dexter_lm.io.paths import check_output_dir, same_path
+from dexter_lm.io.paths import check_output_dir, model_path, same_path
 
 DESCRIPTION = """Self-training data: sample a trained model raw (no refinement) on a seeded draw
 of the dataset's training prompts, judge every sample with the force protocol, and write a copy
@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     from data_prep.self_training import self_samples, write_self_dataset
     from dexter_lm.generation import load_model
 
-    model, processor, model_dir = load_model(None if args.model == "default" else args.model)
+    model, processor, model_dir = load_model(model_path(args.model))
     found = self_samples(model, processor, args.data, work, rows=args.rows,
                          samples=args.samples, seed=args.seed, workers=args.workers,
                          progress=not args.no_progress)  # fmt: skip

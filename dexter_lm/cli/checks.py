@@ -24,7 +24,7 @@ import numpy as np
 
 from dexter_lm.cli.errors import CliError
 from dexter_lm.geometry.units import MM_DIAGONAL, bbox_diagonal, looks_like_millimetres
-from dexter_lm.io.paths import check_output_file, same_path
+from dexter_lm.io.paths import check_output_file, model_path, same_path
 
 # An object frame whose origin lies this far from the object is not one: positions that far
 # out lose the precision contacts need in the single-precision meshes of the simulator.
@@ -36,13 +36,11 @@ STEER_MAX_OFF_SURFACE_M = 0.02
 
 # -- models -------------------------------------------------------------------------------------
 
-DEFAULT_MODEL = "default"  # what ``--model`` may say for the shipped model, as elsewhere
-
 
 def model_option(value: str) -> Path | None:
     """``--model``'s argparse type: a path, or None for ``default`` (the shipped model), the
     name ``train.init_from`` and ``dexter prep self`` take for it too."""
-    return None if value == DEFAULT_MODEL else Path(value)
+    return model_path(value)
 
 
 def model_folder(path: Path | None) -> Path | None:

@@ -11,6 +11,7 @@ from pathlib import Path
 import yaml
 
 from dexter_lm.cli.headline import check_markers, replace_marked_block
+from dexter_lm.io.paths import model_path
 
 TABLE_BEGIN = "<!-- dexter probe: ablation (written by `dexter probe --compare ... --docs`) -->"
 TABLE_END = "<!-- end of ablation -->"
@@ -73,7 +74,8 @@ def design(model_dir: str | Path) -> tuple[str, int | str | None]:
         elif key == "with_contacts":
             parts.append("w/o ER")
         elif key == "init_from":
-            name = "the shipped model" if value == "default" else Path(value).name
+            path = model_path(value)
+            name = "the shipped model" if path is None else path.name
             parts.append(f"fine-tuned from {name}")
         elif key == "shuffle_contacts":
             parts.append(f"contact order shuffled {float(value):g}")

@@ -13,6 +13,13 @@ import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
+SHIPPED_MODEL = "default"  # the name --model, train.init_from and prep self take for it
+
+
+def model_path(value: str | Path | None) -> Path | None:
+    """A model argument as a path, or None (the shipped model) for ``default`` or nothing."""
+    return None if value is None or str(value) == SHIPPED_MODEL else Path(value)
+
 
 def same_path(a: Path, b: Path) -> bool:
     """Whether ``a`` and ``b`` are the same file or folder (links and ``..`` resolved)."""

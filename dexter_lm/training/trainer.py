@@ -265,10 +265,11 @@ def load_init_model(cfg: RunConfig) -> tuple[DexterProcessor, DexterForGraspGene
     import yaml
 
     from dexter_lm.generation.loading import resolve_model_dir
+    from dexter_lm.io.paths import model_path
 
     src = cfg.train.init_from
     try:
-        model_dir = resolve_model_dir(None if src == "default" else src)
+        model_dir = resolve_model_dir(model_path(src))
     except ValueError as exc:
         raise ValueError(f"train.init_from: {str(exc).removeprefix('--model: ')}") from None
     saved = model_dir / "run_config.yaml"
