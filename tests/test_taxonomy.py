@@ -551,8 +551,8 @@ def test_taxonomy_summary_per_type(tmp_path):
     # refused before any work
     import argparse
 
-    from dexter_lm.cli.headline import replace_marked_block
     from dexter_lm.cli.taxonomy_cmd import DOCS_BEGIN, DOCS_END, check_arguments, docs_block
+    from dexter_lm.io.marked_block import replace_marked_block
 
     page = tmp_path / "taxonomy.md"
     page.write_text(f"# T\n\n{DOCS_BEGIN}\nold\n{DOCS_END}\n\nafter\n")

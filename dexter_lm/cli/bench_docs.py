@@ -8,7 +8,7 @@ from __future__ import annotations
 import datetime
 from pathlib import Path
 
-from dexter_lm.cli.headline import check_markers, replace_marked_block
+from dexter_lm.io.marked_block import check_markers, replace_marked_block
 
 TABLE_BEGIN = "<!-- dexter bench: figures (written by `dexter bench --docs`) -->"
 TABLE_END = "<!-- end of dexter bench figures -->"

@@ -33,12 +33,7 @@ from tqdm.auto import tqdm
 
 from data_prep.dataset import load_grasp_dataset
 from data_prep.dataset.objects import cloud_from_mesh
-from dexter_lm.cli.headline import (
-    HEADLINE_BEGIN,
-    HEADLINE_END,
-    check_headline_markers,
-    replace_marked_block,
-)
+from dexter_lm.cli.headline import HEADLINE_BEGIN, HEADLINE_END, check_headline_markers
 from dexter_lm.dataset.rows import draw_rows, rows_table
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
@@ -52,6 +47,7 @@ from dexter_lm.hand.names import CONTACT_LINKS
 from dexter_lm.hand.surface import link_point_distance
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.io.dexgraspnet import import_dexgraspnet
+from dexter_lm.io.marked_block import replace_marked_block
 from dexter_lm.parallel import fork_map
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import yaml
 
-from dexter_lm.cli.headline import check_markers, replace_marked_block
+from dexter_lm.io.marked_block import check_markers, replace_marked_block
 from dexter_lm.io.paths import model_path
 
 TABLE_BEGIN = "<!-- dexter probe: ablation (written by `dexter probe --compare ... --docs`) -->"

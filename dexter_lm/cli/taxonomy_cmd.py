@@ -105,7 +105,7 @@ def check_arguments(args: argparse.Namespace) -> None:
         args.out, "--out", {"--data": args.data}, writes=("taxonomy.json", "summary.md")
     )
     if args.docs is not None:
-        from dexter_lm.cli.headline import check_markers
+        from dexter_lm.io.marked_block import check_markers
 
         check_markers(args.docs, DOCS_BEGIN, DOCS_END, "--docs", "taxonomy")
 
@@ -279,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(args.out / "summary.md", text)
     print(text)
     if args.docs is not None:
-        from dexter_lm.cli.headline import replace_marked_block
+        from dexter_lm.io.marked_block import replace_marked_block
 
         command = "dexter " + shlex.join(sys.argv[1:])
         replace_marked_block(args.docs, DOCS_BEGIN, DOCS_END, docs_block(report, command))
