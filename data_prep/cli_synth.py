@@ -8,12 +8,15 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
+from dexter_lm.hand.placement import PINCH_FACINGS
 from dexter_lm.hand.templates import TEMPLATES, get_template
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.io.paths import check_output_dir
 from dexter_lm.parallel import add_backend_arguments, backend_from_args
 
 FAST_PINCH_COM_RADIUS = 0.01  # m, what --fast uses
+FAST_PINCH_CLEARANCE = 0.003  # m, what --fast uses
+FAST_PINCH_FACING = "side"
 
 DESCRIPTION = """Synthesize grasps for every object of an object store (from `dexter prep
 objects`) and every grasp type: sample placements, close the fingers kinematically, keep only
@@ -33,7 +36,12 @@ repeats the grasps of earlier runs): --screen skips the simulation of candidates
 check rejects (too few links touching, no opposition, no force closure at the squeeze pose),
 --fallback then tries the attempt's next-best placement, --pinch-com-radius puts pinch axes
 near the object's centre of mass, --pad-alignment aims a pinch's pads where closing brings
-them as far apart as the pinched points; --fast is all of them. --audit simulates what the screen
+them as far apart as the pinched points, --tuck folds the fingers a type holds out of the way
+close along the palm (curled at the knuckle they stand in the object's way), --pinch-facing
+side turns a pinching palm side-on to the object (fingertips, not middle phalanges, on the
+pinched points), --pinch-clearance starts a pinch with every link clear of the object (a
+finger brushing it on the way in sets the free object drifting); --fast is all of them.
+--audit simulates what the screen
 rejects as well and reports how many of those would have held (the screen's false rejects),
 without keeping them. Options are recorded in OUT/synth_options.json; resuming with other
 options is refused.
@@ -69,7 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fast.add_argument(
         "--fast",
         action="store_true",
-        help=f"--screen --fallback --pad-alignment --pinch-com-radius {FAST_PINCH_COM_RADIUS:g}",
+        help=f"--screen --fallback --pad-alignment --pinch-com-radius {FAST_PINCH_COM_RADIUS:g} "
+        f"--tuck --pinch-facing {FAST_PINCH_FACING} --pinch-clearance {FAST_PINCH_CLEARANCE:g}",
     )
     fast.add_argument(
         "--screen",
@@ -106,6 +115,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="M",
         help="pinch axes pass within M metres of the centre of mass (off)",
+    )
+    fast.add_argument(
+        "--tuck",
+        action="store_true",
+        help="fingers a grasp type holds out of the way are tucked along the palm (knuckle "
+        "straight, the two distal joints folded) instead of curled at the knuckle",
+    )
+    fast.add_argument(
+        "--pinch-facing",
+        choices=PINCH_FACINGS,
+        default=None,
+        help="how a pinch placement turns the palm about the pinch line: towards the "
+        "object's centre (centre, the default) or side-on to it (side)",
+    )
+    fast.add_argument(
+        "--pinch-clearance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="a pinch starts with every link at least M metres off the object (off: it may "
+        "touch, as a palm approach does)",
     )
 
 
@@ -171,6 +201,12 @@ def synth_options(args: argparse.Namespace):
         radius = FAST_PINCH_COM_RADIUS
     if radius is not None and not radius > 0:
         raise ValueError(f"--pinch-com-radius: must be > 0 m, got {radius}")
+    clearance = args.pinch_clearance
+    if clearance is None and args.fast:
+        clearance = FAST_PINCH_CLEARANCE
+    if clearance is not None and not clearance > 0:
+        raise ValueError(f"--pinch-clearance: must be > 0 m, got {clearance}")
+    facing = args.pinch_facing or (FAST_PINCH_FACING if args.fast else "centre")
     # the engine (MuJoCo) only once the arguments are checked, as in run()
     from data_prep.synth.engine import SynthOptions
     from data_prep.synth.screen import ScreenRule
@@ -182,6 +218,9 @@ def synth_options(args: argparse.Namespace):
         placements_per_attempt=args.placements,
         pinch_com_radius=radius,
         pad_alignment=args.pad_alignment or args.fast,
+        tuck_idle_fingers=args.tuck or args.fast,
+        pinch_facing=facing,
+        pinch_clearance=clearance,
     )
 
 
@@ -191,7 +230,9 @@ def record_options(out: Path, options) -> None:
     path = out / "synth_options.json"
     wanted = json.loads(json.dumps(asdict(options)))  # tuples as lists, as read back
     if path.is_file():
-        had = json.loads(path.read_text())
+        # an option added since the run was made is recorded there as absent: its default
+        defaults = json.loads(json.dumps(asdict(type(options)())))
+        had = {**defaults, **json.loads(path.read_text())}
         if had != wanted:
             diff = sorted(k for k in set(had) | set(wanted) if had.get(k) != wanted.get(k))
             raise ValueError(

@@ -40,6 +40,9 @@ class SynthStep:
     pad_alignment: bool = False
     placements: int = 4
     pinch_com_radius: float = 0.0  # m; 0: off (or --fast's radius when fast)
+    tuck: bool = False
+    pinch_facing: str = ""  # "centre" or "side"; "": centre (or --fast's when fast)
+    pinch_clearance: float = 0.0  # m; 0: off (or --fast's clearance when fast)
 
 
 @dataclass
@@ -142,12 +145,16 @@ def _cpu_s() -> float:
 
 def synth_flags(s: SynthStep) -> list[str]:
     """The ``dexter prep synth`` options of the step's faster-synthesis keys."""
-    flags = [n for n in ("fast", "screen", "fallback", "audit", "pad_alignment") if getattr(s, n)]
-    argv = [f"--{name.replace('_', '-')}" for name in flags]
+    names = ("fast", "screen", "fallback", "audit", "pad_alignment", "tuck")
+    argv = [f"--{name.replace('_', '-')}" for name in names if getattr(s, name)]
     if s.placements != 4:
         argv += ["--placements", str(s.placements)]
     if s.pinch_com_radius:
         argv += ["--pinch-com-radius", str(s.pinch_com_radius)]
+    if s.pinch_facing:
+        argv += ["--pinch-facing", s.pinch_facing]
+    if s.pinch_clearance:
+        argv += ["--pinch-clearance", str(s.pinch_clearance)]
     return argv
 
 

@@ -31,13 +31,13 @@ EXPECTED_AUDIT_COUNTS = (2, 0, 2, 1)
 EXPECTED_PINCH_STARTS = 275
 
 
-def _cylinder_store(root: Path) -> ObjectStore:
-    mesh = trimesh.creation.cylinder(radius=0.03, height=0.14, sections=24)
+def _cylinder_store(root: Path, radius: float = 0.03, object_id: str = "cyl-0") -> ObjectStore:
+    mesh = trimesh.creation.cylinder(radius=radius, height=0.14, sections=24)
     pts, faces = trimesh.sample.sample_surface(mesh, 2000, seed=0)
     store = ObjectStore(root)
     store.write(
         ObjectRecord(
-            object_id="cyl-0", category="cylinder", mesh=mesh, convex=[mesh],
+            object_id=object_id, category="cylinder", mesh=mesh, convex=[mesh],
             points=np.asarray(pts, np.float32), normals=mesh.face_normals[faces].astype(np.float32),
             parts=np.zeros(len(pts), np.int16), part_names=["body"],
         )
@@ -254,3 +254,190 @@ def test_runner_skips_finished_units(cylinder, tmp_path):
     checked = false_rejects(tmp_path / "grasps.parquet")
     assert checked["all"]["grasps"] == again["validated"] > 0
     assert checked["all"]["rejected"] == 0  # the held Power Spheres all pass the screen
+
+
+def test_tucked_templates_fold_only_the_idle_curled_fingers():
+    from dexter_lm.hand.names import JOINTS
+    from dexter_lm.hand.templates import TUCK, tucked
+
+    def joints(q, finger):
+        return [float(q[JOINTS.index(f"{finger}{j}")]) for j in TUCK]
+
+    s3 = get_template("Sphere 3 Finger")
+    before = s3.open.copy()
+    t = tucked(s3)
+    np.testing.assert_array_equal(s3.open, before)  # the shared template is left as it was
+    for q in (t.open, t.close):
+        assert joints(q, "RF") == joints(q, "LF") == list(TUCK.values())
+    for finger in ("FF", "MF", "TH"):  # the fingers that close keep their motion
+        idx = [i for i, name in enumerate(JOINTS) if name.startswith(finger)]
+        np.testing.assert_array_equal(t.open[idx], s3.open[idx])
+        np.testing.assert_array_equal(t.close[idx], s3.close[idx])
+    # a lateral pinch's index is idle but not curled away (the thumb presses on it): kept
+    lateral = get_template("Lateral")
+    tl = tucked(lateral)
+    assert joints(tl.open, "FF") == joints(lateral.open, "FF")
+    assert joints(tl.open, "MF") == list(TUCK.values())
+    power = get_template("Power Sphere")  # every finger closes: nothing to tuck
+    np.testing.assert_array_equal(tucked(power).open, power.open)
+
+
+def test_tucked_fingers_let_the_palm_reach_the_object(cylinder):
+    # curled at the knuckle, the idle ring and little fingers of a Sphere 3 Finger stand in
+    # the object's way: most of its palm placements cannot be backed off clear of it
+    _, obj = cylinder
+    template = get_template("Sphere 3 Finger")
+    curled = Synthesizer(obj).run(template, attempts=6, seed=3).stats
+    tuck = Synthesizer(obj, options=SynthOptions(tuck_idle_fingers=True))
+    folded = tuck.run(template, attempts=6, seed=3).stats
+    placements = 6 * 4
+    assert curled.collide >= placements // 2 > folded.collide, (curled, folded)
+
+
+def test_pinch_facing_turns_the_palm():
+    from dexter_lm.grasp.rotation import quat_to_matrix
+    from dexter_lm.hand.placement import PALM_NORMAL, pinch_placement
+
+    rng = np.random.default_rng(0)
+    thumb, finger = np.array([0.0, -0.04, 0.06]), np.array([0.0, -0.04, 0.12])  # palm frame
+    cos = {"centre": [], "side": []}
+    for _ in range(40):
+        axis, off = rng.normal(size=(2, 3))
+        axis /= np.linalg.norm(axis)
+        off -= (off @ axis) * axis
+        mid_obj = 0.04 * off / np.linalg.norm(off)  # a pinched pair 4 cm beside the centroid
+        p_th, p_f = mid_obj + 0.02 * axis, mid_obj - 0.02 * axis
+        for facing in cos:
+            t, quat = pinch_placement(p_th, p_f, thumb, finger, np.zeros(3), rng, facing=facing)
+            rot = quat_to_matrix(quat[None])[0]
+            mid = t + rot @ ((thumb + finger) / 2)
+            np.testing.assert_allclose(mid, mid_obj, atol=1e-9)  # pads centred on the pair
+            to_centre = -mid_obj / np.linalg.norm(mid_obj)
+            cos[facing].append(float(rot @ PALM_NORMAL @ to_centre))
+    assert np.mean(cos["centre"]) > 0.8  # the palm faces the ball
+    assert np.mean(np.abs(cos["side"])) < 0.3  # side-on to it
+    with pytest.raises(ValueError, match="facing"):
+        pinch_placement(p_th, p_f, thumb, finger, np.zeros(3), rng, facing="up")
+    with pytest.raises(ValueError, match="pinch_facing"):
+        SynthOptions(pinch_facing="up")
+
+
+def test_pinch_clearance_starts_the_hand_clear(cylinder, tmp_path):
+    # a 2.4 cm handle: thin enough to pinch across
+    store = _cylinder_store(tmp_path, radius=0.012, object_id="handle-0")
+    obj = SynthObject.from_store_dir(store.path("handle-0"))
+    synth = Synthesizer(obj, options=SynthOptions(pinch_com_radius=0.01, pad_alignment=True))
+    template = get_template("Tripod")
+    rng = np.random.default_rng(0)
+    cleared = farther = 0
+    for _ in range(12):
+        q, away = synth._place(template, rng, synth.run(template, 0, 0).stats)
+        if q is None:
+            continue
+        loose = synth._clear(q, away)
+        clear = synth._clear(q, away, clearance=0.003)
+        if clear is None:
+            continue
+        cleared += 1
+        assert synth.prox.query(clear[None]).distance[0].min() >= 0.003
+        assert loose is not None  # touching counts as clear without the margin, so no farther
+        backed = np.linalg.norm(clear[:3] - q[:3]) - np.linalg.norm(loose[:3] - q[:3])
+        assert backed >= -1e-12
+        farther += backed > 1e-6
+    assert cleared >= 6 and farther >= 1, (cleared, farther)
+    with pytest.raises(ValueError, match="pinch_clearance"):
+        SynthOptions(pinch_clearance=0.0)
+    # a lateral pinch keeps the palm rule; other pinches get the margin, palm approaches none
+    fast = Synthesizer(cylinder[1], options=SynthOptions(pinch_clearance=0.003))
+    assert fast._clearance(get_template("Lateral")) is None
+    assert fast._clearance(get_template("Tip Pinch")) == 0.003
+    assert fast._clearance(get_template("Power Sphere")) is None
+
+
+def test_runs_recorded_before_an_option_existed_resume(tmp_path):
+    record_options(tmp_path, SynthOptions(pad_alignment=True))
+    path = tmp_path / "synth_options.json"
+    old = json.loads(path.read_text())
+    for key in ("tuck_idle_fingers", "pinch_facing", "pinch_clearance"):
+        del old[key]  # as a run made before these options wrote it
+    path.write_text(json.dumps(old))
+    record_options(tmp_path, SynthOptions(pad_alignment=True))  # the same engine: resumes
+    with pytest.raises(ValueError, match="other options .*tuck_idle_fingers"):
+        record_options(tmp_path, SynthOptions(pad_alignment=True, tuck_idle_fingers=True))
+
+
+def test_fast_is_every_faster_synthesis_option():
+    import argparse
+
+    from data_prep.cli_synth import add_arguments, synth_options
+    from data_prep.recipe import SynthStep, synth_flags
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    base = ["--objects", "objs", "--out", "out"]
+    fast = synth_options(parser.parse_args([*base, "--fast"]))
+    assert fast.screen is not None and fast.fallback and fast.pad_alignment
+    assert fast.tuck_idle_fingers and fast.pinch_facing == "side"
+    assert (fast.pinch_com_radius, fast.pinch_clearance) == (0.01, 0.003)
+    plain = synth_options(parser.parse_args(base))
+    assert plain == SynthOptions()  # no option: the original engine
+    own = synth_options(parser.parse_args([*base, "--fast", "--pinch-facing", "centre",
+                                           "--pinch-clearance", "0.005"]))  # fmt: skip
+    assert (own.pinch_facing, own.pinch_clearance, own.tuck_idle_fingers) == ("centre", 0.005, True)
+    with pytest.raises(ValueError, match="--pinch-clearance: must be > 0"):
+        synth_options(parser.parse_args([*base, "--pinch-clearance", "0"]))
+    step = SynthStep(tuck=True, pinch_facing="side", pinch_clearance=0.004)
+    assert synth_flags(step) == ["--tuck", "--pinch-facing", "side", "--pinch-clearance", "0.004"]
+    assert synth_flags(SynthStep()) == []
+
+
+def test_compare_tabulates_runs_and_writes_the_docs_block(cylinder, tmp_path, capsys):
+    # two real runs on the same units, the idle fingers curled and tucked
+    from data_prep.cli_compare import markers
+    from dexter_lm.cli import main
+
+    store, _ = cylinder
+    runs = {}
+    for name, options in (
+        ("curled", SynthOptions()),
+        ("tucked", SynthOptions(tuck_idle_fingers=True)),
+    ):
+        units = plan_units([store.path("cyl-0")], ["Sphere 3 Finger", "Large Diameter"],
+                           chunks=1, attempts=3, seed=3, options=options)  # fmt: skip
+        record_options(tmp_path / name, options)
+        runs[name] = run_synthesis(units, tmp_path / name, workers=1, progress=False)
+    DOCS_BEGIN, DOCS_END = markers("my runs")
+    page = tmp_path / "page.md"
+    page.write_text(f"intro\n{DOCS_BEGIN}\nold\n{DOCS_END}\noutro\n")
+    argv = ["prep", "compare", str(tmp_path / "curled"), str(tmp_path / "tucked"),
+            "--names", "before,after", "--docs", str(page), "--block", "my runs"]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in out.splitlines() if "|" in line}
+    assert rows["grasp type"].startswith("| grasp type | before | after |")
+    for t in ("Sphere 3 Finger", "Large Diameter"):
+        cells = [f"{100 * runs[n]['per_type'][t]['yield']:.1f} %" for n in ("curled", "tucked")]
+        assert rows[t] == f"| {t} | {cells[0]} | {cells[1]} |"
+    # the wrap closes every finger: the same grasps either way; only the option differs
+    a, b = (runs[n]["per_type"]["Large Diameter"] for n in ("curled", "tucked"))
+    assert (a["attempts"], a["success"], a["collide"]) == (
+        b["attempts"],
+        b["success"],
+        b["collide"],
+    )
+    assert rows["option `tuck_idle_fingers`"] == "| option `tuck_idle_fingers` | off | true |"
+    assert not any(k.startswith("option `screen") for k in rows)  # the same in both: not shown
+    text = page.read_text()
+    assert (
+        text.startswith("intro\n") and text.endswith(f"{DOCS_END}\noutro\n") and "old" not in text
+    )
+    command = (
+        f"dexter prep compare {tmp_path / 'curled'} {tmp_path / 'tucked'} --names before,after"
+    )
+    assert f"{command} --block 'my runs'" in text
+    assert rows["Sphere 3 Finger"] in text
+    # clear errors: a folder that is not a finished run, names that do not match
+    code = main(["prep", "compare", str(tmp_path / "curled"), str(tmp_path)])
+    assert code == 2 and "no synth_report.json" in capsys.readouterr().err
+    assert main(["prep", "compare", str(tmp_path / "curled"), "--names", "a,b"]) == 2
+    assert "--names: 2 names for 1 runs" in capsys.readouterr().err

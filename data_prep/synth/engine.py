@@ -36,12 +36,13 @@ from dexter_lm.hand.closing import FINGER_JOINTS, close_fingers
 from dexter_lm.hand.names import CONTACT_LINKS, finger_of_link
 from dexter_lm.hand.placement import (
     PALM_NORMAL,
+    PINCH_FACINGS,
     opposite_point,
     palm_placement,
     pinch_placement,
     roll_aligning,
 )
-from dexter_lm.hand.templates import GraspTemplate
+from dexter_lm.hand.templates import GraspTemplate, tucked
 from eval.derive import DeriveRule, derive_stages
 from eval.judge import EvalItem, judge_grasp
 from eval.protocols import ProtocolConfig
@@ -100,6 +101,18 @@ class SynthOptions:
       inward normal passes within this distance (m) of the object's centre of mass: a pinch
       whose axis misses the centre of mass turns the object about it under the protocol's
       pushes. None: any point.
+    - ``tuck_idle_fingers``: the fingers a template holds curled out of the way are tucked
+      instead (:func:`~dexter_lm.hand.templates.tucked`): curled at the knuckle they stand out
+      of the palm into the object, and most palm placements of those types cannot get clear.
+    - ``pinch_facing``: how a pinch placement turns the palm about the pinch line
+      (:func:`~dexter_lm.hand.placement.pinch_placement`): ``"centre"`` towards the object's
+      centroid, ``"side"`` side-on to it, so that the fingertips, not the middle phalanges,
+      meet the pinched points.
+    - ``pinch_clearance``: a pinch's open hand is backed off until no link is within this
+      distance (m) of the object (None: until it penetrates no more than half
+      ``max_penetration``, as a palm approach is): a finger brushing the object on the way in
+      sets the free object drifting before the pads arrive. A lateral pinch, whose thumb
+      closes onto the side of the index with the object between them, keeps the palm rule.
     """
 
     screen: ScreenRule | None = None
@@ -108,6 +121,9 @@ class SynthOptions:
     placements_per_attempt: int = 4
     pinch_com_radius: float | None = None
     pad_alignment: bool = False
+    tuck_idle_fingers: bool = False
+    pinch_facing: str = "centre"
+    pinch_clearance: float | None = None
 
     def __post_init__(self) -> None:
         if self.placements_per_attempt < 1:
@@ -118,6 +134,12 @@ class SynthOptions:
             raise ValueError(f"pinch_com_radius: must be > 0 m, got {self.pinch_com_radius}")
         if self.audit and self.screen is None:
             raise ValueError("audit: needs a screen to audit")
+        if self.pinch_facing not in PINCH_FACINGS:
+            raise ValueError(
+                f"pinch_facing: one of {', '.join(PINCH_FACINGS)}, got {self.pinch_facing!r}"
+            )
+        if self.pinch_clearance is not None and not self.pinch_clearance > 0:
+            raise ValueError(f"pinch_clearance: must be > 0 m, got {self.pinch_clearance}")
 
 
 @dataclass
@@ -311,17 +333,21 @@ class Synthesizer:
             raise ValueError(f"squeeze_rule: 'auto', 'template' or 'derive', got {squeeze_rule!r}")
         self.squeeze_rule = squeeze_rule
 
-    def _clear(self, q: np.ndarray, away: np.ndarray) -> np.ndarray | None:
-        """Back the open hand off along ``away`` until clear (≤ 3 cm), else None. Touching
-        within ``max_penetration`` counts as clear: a wrap starts with the palm on the surface."""
+    def _clear(
+        self, q: np.ndarray, away: np.ndarray, clearance: float | None = None
+    ) -> np.ndarray | None:
+        """Back the open hand off along ``away`` until clear (≤ 3 cm), else None. Without a
+        ``clearance``, touching within half ``max_penetration`` counts as clear (a wrap starts
+        with the palm on the surface); with one, every link must stand that far off."""
         for k in range(16):
             trial = q.copy()
             trial[:3] += away * 0.002 * k
             res = self.prox.query(trial[None])
-            if (
-                res.max_penetration[0] <= self.max_penetration / 2
-                and res.self_penetration[0] <= 0.002
-            ):
+            if clearance is None:
+                clear = res.max_penetration[0] <= self.max_penetration / 2
+            else:
+                clear = float(np.min(res.distance[0])) >= clearance
+            if clear and res.self_penetration[0] <= 0.002:
                 return trial
         return None
 
@@ -356,10 +382,17 @@ class Synthesizer:
         if self.options.pad_alignment:
             width = float(np.linalg.norm(p_f - p_th))
             thumb, finger = self.geometry.pads_at_width(template, width + PAD_CLEARANCE)
-        t, quat = pinch_placement(p_th, p_f, thumb, finger, self.centroid, rng)
+        t, quat = pinch_placement(
+            p_th, p_f, thumb, finger, self.centroid, rng, facing=self.options.pinch_facing
+        )
         q[:3], q[3:7] = t, quat
         away = -(quat_to_matrix(quat[None])[0] @ PALM_NORMAL)
         return q, away
+
+    def _clearance(self, template: GraspTemplate) -> float | None:
+        if template.approach != "pinch" or template.lateral:
+            return None
+        return self.options.pinch_clearance
 
     def _squeeze(self, q: np.ndarray, template: GraspTemplate) -> np.ndarray:
         """Keep closing along the template's own motion, per finger scaled to a largest joint
@@ -385,6 +418,8 @@ class Synthesizer:
         return bool(np.any(close_t & (close_r < np.deg2rad(15))))
 
     def run(self, template: GraspTemplate, attempts: int, seed: int) -> SynthResult:
+        if self.options.tuck_idle_fingers:
+            template = tucked(template)
         rng = np.random.default_rng(seed)
         out = SynthResult()
         st = out.stats
@@ -429,7 +464,7 @@ class Synthesizer:
             c = time.process_time()
             q, away = self._place(template, rng, st)
             if q is not None:
-                q = self._clear(q, away)
+                q = self._clear(q, away, self._clearance(template))
                 if q is None:
                     st.collide += 1
             st.place_cpu_s += time.process_time() - c

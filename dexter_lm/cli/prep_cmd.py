@@ -13,6 +13,7 @@ STEPS: dict[str, tuple[str, str]] = {
     "recipe": ("data_prep.cli_recipe", "all of the above from one configs/data_*.yaml"),
     "self": ("data_prep.cli_self", "a model's own holding grasps added to train (fine-tuning)"),
     "gallery": ("data_prep.cli_gallery", "a picture of a grid of procedural objects"),
+    "compare": ("data_prep.cli_compare", "synthesis runs side by side: yield per grasp type"),
 }
 
 DESCRIPTION = (

@@ -9,6 +9,7 @@ from dexter_lm.grasp.rotation import matrix_to_quat, rotation_about, rotation_ta
 PALM_FACE = np.array([-0.008, -0.0111, 0.05])  # on the palm face, away from the thumb base
 # (the thumb base stands 1 cm out of the palm face: aiming the palm centre at a convex surface
 # puts the thumb base into it)
+PINCH_FACINGS = ("centre", "side")  # how a pinch placement turns the palm (pinch_placement)
 PALM_NORMAL = np.array([0.0, -1.0, 0.0])  # out of the palm, the side the fingers curl to
 
 
@@ -44,11 +45,20 @@ def pinch_placement(
     centroid: np.ndarray,
     rng: np.random.Generator,
     n_angles: int = 12,
+    facing: str = "centre",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Rigid placement putting the pre-shape's thumb tip → finger tip segment (palm frame) on
-    the line through the two surface points, centred on their midpoint. Of the rotations about
-    that line, one whose palm faces the object's centroid is drawn (a palm facing away would
-    grasp with the back of the hand)."""
+    the line through the two surface points, centred on their midpoint. Of ``n_angles``
+    rotations about that line, one of the quarter that best meets ``facing`` is drawn:
+
+    - ``"centre"``: the palm faces the object's centroid (a palm facing away would grasp with
+      the back of the hand);
+    - ``"side"``: the palm is side-on to the centroid (its normal nearly perpendicular to the
+      direction to it), so the fingers reach the pinched points with their tips while the rest
+      of each finger runs past the object instead of curling round it into its surface.
+    """
+    if facing not in PINCH_FACINGS:
+        raise ValueError(f"facing: one of {', '.join(PINCH_FACINGS)}, got {facing!r}")
     hand_axis = finger_tip - thumb_tip
     obj_axis = p_finger - p_thumb
     base = rotation_taking(
@@ -63,7 +73,7 @@ def pinch_placement(
         rot = rotation_about(obj_axis, a) @ base
         scores.append(float((rot @ PALM_NORMAL) @ to_centre))
         rots.append(rot)
-    order = np.argsort(scores)[::-1]
+    order = np.argsort(scores)[::-1] if facing == "centre" else np.argsort(np.abs(scores))
     rot = rots[int(order[rng.integers(0, max(1, n_angles // 4))])]
     translation = mid_obj - rot @ mid_hand
     return translation, matrix_to_quat(rot)

@@ -19,7 +19,7 @@ opposes with THJ4 ≈ 1 and THJ3 ≈ 1.1; THJ0 negative curls the thumb tip.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -185,6 +185,28 @@ def _widen_pinch_preshapes(templates: dict[str, GraspTemplate]) -> None:
 
 
 _widen_pinch_preshapes(TEMPLATES)
+
+
+# An idle finger (one a template does not close) held curled out of the way bends at its
+# knuckle (J2) as well, so its folded phalanges stand several centimetres out of the palm,
+# where the object is: a palm approach then cannot bring the palm to the surface. Tucked, the
+# knuckle stays straight and the two distal joints fold fully, so the finger lies close along
+# the palm instead.
+CURLED_MIN_J2 = 1.3  # rad: an idle finger bent this far at the knuckle is held curled away
+TUCK = {"J2": 0.0, "J1": 1.57, "J0": 1.57}
+
+
+def tucked(template: GraspTemplate) -> GraspTemplate:
+    """A copy of ``template`` whose idle curled fingers are tucked (:data:`TUCK`) in both its
+    pre-shape and its closed pose; the fingers that close, and an idle finger that is not
+    curled away (a lateral pinch's index, which the thumb presses on), are unchanged."""
+    open_, close = template.open.copy(), template.close.copy()
+    for f in ("FF", "MF", "RF", "LF"):
+        if f.lower() in template.fingers or open_[JOINTS.index(f"{f}J2")] < CURLED_MIN_J2:
+            continue
+        for j, v in TUCK.items():
+            open_[JOINTS.index(f"{f}{j}")] = close[JOINTS.index(f"{f}{j}")] = v
+    return replace(template, open=open_, close=close)
 
 
 def get_template(name: str) -> GraspTemplate:
