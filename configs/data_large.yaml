@@ -1,7 +1,7 @@
-# Large data recipe (issue 18): every procedural family (28) × 13 objects, every grasp template
-# (19), with faster synthesis (the screen, the next-best placement, pinch axes near the centre
-# of mass: every kept grasp still passes the force protocol). Sized for 3 hours on 2 cores;
-# measure a slice first (docs/data.md):
+# Large data recipe: every procedural family (28) × 13 objects, every grasp template (19), with
+# faster synthesis (--fast: the screen, the next-best placement, pinch axes near the centre of
+# mass, idle fingers tucked, pinches side-on and started clear: every kept grasp still passes
+# the force protocol). Sized for under 3 hours on 2 cores; measure a slice first (docs/data.md):
 #   dexter prep recipe configs/data_large.yaml --out runs/slice --per-family 1 --chunks 1
 name: large
 workers: 2
@@ -12,7 +12,7 @@ objects:
 synth:
   types: all
   attempts: 10
-  chunks: 3
+  chunks: 2
   fast: true
 build:
   # held out by name, not drawn, so a grown dataset keeps its test rows: the default recipe's
