@@ -41,10 +41,9 @@ close along the palm (curled at the knuckle they stand in the object's way), --p
 side turns a pinching palm side-on to the object (fingertips, not middle phalanges, on the
 pinched points), --pinch-clearance starts a pinch with every link clear of the object (a
 finger brushing it on the way in sets the free object drifting); --fast is all of them.
---audit simulates what the screen
-rejects as well and reports how many of those would have held (the screen's false rejects),
-without keeping them. Options are recorded in OUT/synth_options.json; resuming with other
-options is refused.
+--audit simulates what the screen rejects as well and reports how many of those would have
+held (the screen's false rejects), without keeping them. Options are recorded in
+OUT/synth_options.json; resuming with other options is refused.
 
 Examples:
   dexter prep synth --objects objs --out synth --attempts 24 --workers 2

@@ -14,7 +14,7 @@ import trimesh
 
 from data_prep.cli_synth import record_options
 from data_prep.objects.store import ObjectRecord, ObjectStore
-from data_prep.synth.engine import Synthesizer, SynthObject, SynthOptions
+from data_prep.synth.engine import AttemptStats, Synthesizer, SynthObject, SynthOptions
 from data_prep.synth.runner import plan_units, run_synthesis
 from data_prep.synth.screen import ScreenRule, candidate_features, force_closure
 from dexter_lm.grasp.table import read_grasp_table
@@ -331,7 +331,7 @@ def test_pinch_clearance_starts_the_hand_clear(cylinder, tmp_path):
     rng = np.random.default_rng(0)
     cleared = farther = 0
     for _ in range(12):
-        q, away = synth._place(template, rng, synth.run(template, 0, 0).stats)
+        q, away = synth._place(template, rng, AttemptStats())
         if q is None:
             continue
         loose = synth._clear(q, away)

@@ -54,8 +54,8 @@ def pinch_placement(
     - ``"centre"``: the palm faces the object's centroid (a palm facing away would grasp with
       the back of the hand);
     - ``"side"``: the palm is side-on to the centroid (its normal nearly perpendicular to the
-      direction to it), so the fingers reach the pinched points with their tips while the rest
-      of each finger runs past the object instead of curling round it into its surface.
+      direction to it); facing the centre, the fingers curl round the object and their middle
+      phalanges meet it before the tips reach the pinched points.
     """
     if facing not in PINCH_FACINGS:
         raise ValueError(f"facing: one of {', '.join(PINCH_FACINGS)}, got {facing!r}")
