@@ -7,6 +7,7 @@ import json
 import shlex
 from pathlib import Path
 
+from data_prep.cli_synth import OPTIONS_FILE, read_recorded
 from dexter_lm.io.marked_block import check_markers, replace_marked_block
 
 DEFAULT_BLOCK = "synthesis runs"
@@ -34,7 +35,6 @@ Examples:
 """
 
 REPORT = "synth_report.json"
-OPTIONS = "synth_options.json"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -66,24 +66,13 @@ def load_run(path: Path) -> dict:
         )
     try:
         out = {"report": json.loads(report.read_text())}
-        opts = path / OPTIONS
-        # an option added since the run was made is absent from its record: it ran the default
-        out["options"] = (
-            {**_default_options(), **json.loads(opts.read_text())} if opts.is_file() else {}
-        )
+        opts = path / OPTIONS_FILE
+        out["options"] = read_recorded(opts) if opts.is_file() else {}
     except json.JSONDecodeError as err:
         raise ValueError(f"{str(path)!r}: unreadable report ({err})") from None
     if "per_type" not in out["report"]:
         raise ValueError(f"{str(report)!r}: not a synthesis report (no per_type)")
     return out
-
-
-def _default_options() -> dict:
-    from dataclasses import asdict
-
-    from data_prep.synth.engine import SynthOptions
-
-    return json.loads(json.dumps(asdict(SynthOptions())))
 
 
 def _pct(x: float | None) -> str:

@@ -223,15 +223,29 @@ def synth_options(args: argparse.Namespace):
     )
 
 
+OPTIONS_FILE = "synth_options.json"
+
+
+def recorded(options) -> dict:
+    """``options`` as OUT/synth_options.json records them (tuples as lists, as read back)."""
+    return json.loads(json.dumps(asdict(options)))
+
+
+def read_recorded(path: Path) -> dict:
+    """A run's recorded options; an option added since the run was made is absent from its
+    record, and the run made it as its default."""
+    from data_prep.synth.engine import SynthOptions
+
+    return {**recorded(SynthOptions()), **json.loads(Path(path).read_text())}
+
+
 def record_options(out: Path, options) -> None:
     """Write the run's options to OUT/synth_options.json, or refuse to resume a run made with
     others (its shards would mix two engines)."""
-    path = out / "synth_options.json"
-    wanted = json.loads(json.dumps(asdict(options)))  # tuples as lists, as read back
+    path = out / OPTIONS_FILE
+    wanted = recorded(options)
     if path.is_file():
-        # an option added since the run was made is recorded there as absent: its default
-        defaults = json.loads(json.dumps(asdict(type(options)())))
-        had = {**defaults, **json.loads(path.read_text())}
+        had = read_recorded(path)
         if had != wanted:
             diff = sorted(k for k in set(had) | set(wanted) if had.get(k) != wanted.get(k))
             raise ValueError(

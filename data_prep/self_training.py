@@ -40,7 +40,7 @@ from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.io.atomic import atomic_write_text
-from dexter_lm.parallel import fork_map
+from dexter_lm.parallel import fork_map_bar
 from eval.api import evaluate_grasps
 from eval.protocols import ProtocolConfig
 
@@ -111,16 +111,11 @@ def self_samples(
                               options).raw  # fmt: skip
         return res.grasps.qpos
 
-    qpos, at = [], []
     t0 = time.perf_counter()
     bar = tqdm(total=len(drawn), desc="sample", unit="prompt", disable=not progress)
-    step = 4 * max(1, workers)  # a few prompts per worker at a time, so that the bar moves
-    for start in range(0, len(drawn), step):
-        part = range(start, min(start + step, len(drawn)))
-        for i, q in zip(part, fork_map(one, part, workers, "prep self sampling worker")):
-            qpos += list(q)
-            at += [i] * len(q)
-        bar.update(len(part))
+    sampled = fork_map_bar(one, len(drawn), workers, "prep self sampling worker", bar, 4)
+    qpos = [g for q in sampled for g in q]
+    at = [i for i, q in enumerate(sampled) for _ in range(len(q))]
     bar.close()
     t_sample = time.perf_counter() - t0
     ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]

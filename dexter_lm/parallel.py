@@ -371,3 +371,17 @@ def fork_map(fn: Callable[[Any], Any], args: Iterable[Any], workers: int, what: 
     finally:
         _FORK_FN = previous
     return [out[i] for i in range(len(args))]
+
+
+def fork_map_bar(
+    fn: Callable[[int], Any], n: int, workers: int, what: str, bar, per_worker: int
+) -> list:
+    """``[fn(i) for i in range(n)]`` by :func:`fork_map`, ``per_worker`` items per worker at a
+    time, updating the tqdm ``bar`` after each batch, so that a long map shows its progress."""
+    step = per_worker * max(1, workers)
+    out: list = []
+    for start in range(0, n, step):
+        part = range(start, min(start + step, n))
+        out += fork_map(fn, part, workers, what)
+        bar.update(len(part))
+    return out

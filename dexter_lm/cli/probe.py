@@ -41,7 +41,7 @@ from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.rotation import rotation_angle_between
-from dexter_lm.parallel import fork_map
+from dexter_lm.parallel import fork_map_bar
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
 
@@ -225,12 +225,8 @@ def sampled(
 
     # every row has its own seed, so the rows may be shared out over forked workers; a few
     # rows at a time, so that the bar moves
-    done = []
     bar = tqdm(total=len(rows), desc=f"{out.name}: sample", unit="row")
-    for start in range(0, len(rows), 2 * workers):
-        part = range(start, min(start + 2 * workers, len(rows)))
-        done += fork_map(one, part, workers, "probe worker")
-        bar.update(len(part))
+    done = fork_map_bar(one, len(rows), workers, "probe worker", bar, per_worker=2)
     bar.close()
     # every row's samples, row by row (a row whose samples did not all parse has fewer)
     raw_rows = [i for i, d in enumerate(done) for _ in range(len(d[0]))]

@@ -252,12 +252,8 @@ def run(args: argparse.Namespace) -> int:
             "within": _rate(x["within"] for x in agree),
             "vf_within": _rate(x["vf_within"] for x in agree),
             "converted": _rate(x["converted"] for x in agree),
-            "angle_deg_median": float(np.median([x["angle_deg"] for x in converted]))
-            if converted
-            else None,
-            "centre_cm_median": float(np.median([x["centre_cm"] for x in converted]))
-            if converted
-            else None,
+            "angle_deg_median": _median(x["angle_deg"] for x in converted),
+            "centre_cm_median": _median(x["centre_cm"] for x in converted),
             "type_fidelity": a.get("type_fidelity"),
             "naturalness": a.get("naturalness"),
             "natural": a.get("natural"),
