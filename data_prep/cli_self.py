@@ -21,11 +21,17 @@ annotated in MuJoCo, its prompt), --repeat times each. Fine-tune the model on it
 schedule; for another model, use its run_config.yaml with a schedule of that kind.)
 
 The model's answers that hold become its targets, so its probability moves onto the answers it
-writes that hold (expert iteration); the data engine's grasps stay in the split. Only the train
-split is read and grown; the held-out splits are copied as they are. The verdicts are kept in
---work (default OUT's sibling .OUT.work) so a killed run judges only what was left; sampling is
-redone (it is seeded, so it writes the same samples). MODEL: a model folder, a run, or
-"default" (the shipped model).
+writes that hold (expert iteration); the data engine's grasps stay in the split. Each holding
+sample is also paired with a failed one of its prompt, as the token ids the model wrote, in
+OUT/preferences, for preference fine-tuning from the same model:
+
+  dexter train --config configs/self_train.yaml --data DATA_SELF --output-dir RUN \\
+      train.init_from=MODEL train.preference_weight=1
+
+Only the train split is read and grown; the held-out splits are copied as they are. The
+verdicts are kept in --work (default OUT's sibling .OUT.work) so a killed run judges only what
+was left; sampling is redone (it is seeded, so it writes the same samples). MODEL: a model
+folder, a run, or "default" (the shipped model).
 """
 
 
@@ -77,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     record = {"model": str(model_dir), "rows": args.rows, "samples": args.samples,
               "seed": args.seed, "repeat": args.repeat, "judged": found.judged,
               "held": found.held, "prompts": found.prompts,
-              "prompts_with_hold": found.rows_with_hold}  # fmt: skip
+              "prompts_with_hold": found.rows_with_hold, "pairs": len(found.pairs)}  # fmt: skip
     size = write_self_dataset(args.data, args.out, found, args.repeat, record)
     s = found.seconds
     print(json.dumps({**record, "train_rows": size,
@@ -85,6 +91,6 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{found.held} of {found.judged} samples held ({100 * found.held / found.judged:.1f} %, "
         f"{found.rows_with_hold} of {found.prompts} prompts); wrote {args.out} "
-        f"(train: {size} rows)"
+        f"(train: {size} rows; {len(found.pairs)} judged pairs in preferences/)"
     )
     return 0

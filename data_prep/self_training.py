@@ -14,6 +14,11 @@ Nothing of the held-out splits is read: rows come from the train split only (not
 earlier round added, so a second round draws from the same prompts), and the new rows go
 into it. A sample carries no grasp type (its type is not the reference row's), so a
 type prompt never names one for it.
+
+Every prompt with samples that held and samples that did not also gives judged pairs: each
+holding sample beside one that failed, both as the exact token ids the model wrote. They are
+written to the dataset's ``preferences/`` for preference fine-tuning (DPO,
+:mod:`dexter_lm.training.preference`), which uses the failures that filtered cloning drops.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from data_prep.contacts import annotate_grasps
 from data_prep.dataset.build import replace_dir
 from dexter_lm.dataset.load import dataset_layout, load_grasp_dataset
 from dexter_lm.dataset.rows import check_row_objects, draw_rows, rows_table
+from dexter_lm.dataset.schema import PREFERENCE_FEATURES
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
@@ -41,6 +47,7 @@ from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.parallel import fork_map_bar
+from dexter_lm.training.preference import PREFERENCES, token_fingerprint
 from eval.api import evaluate_grasps
 from eval.protocols import ProtocolConfig
 
@@ -54,6 +61,7 @@ class SelfSamples:
     the counts, ``rows_with_hold`` how many prompts got at least one."""
 
     rows: list[dict]
+    pairs: list[dict]  # PREFERENCE_FEATURES rows
     judged: int
     held: int
     prompts: int
@@ -100,7 +108,7 @@ def self_samples(
               for o in sorted({r["object_id"] for r in drawn})}  # fmt: skip
     scenes = {o: GraspObject(objects[o].points, objects[o].normals, p) for o, p in pieces.items()}
 
-    def one(i: int) -> np.ndarray:
+    def one(i: int) -> tuple[np.ndarray, list[list[int]]]:
         r = drawn[i]
         # each prompt has its own seed, so which worker samples it changes nothing
         row_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
@@ -109,13 +117,14 @@ def self_samples(
                                     position_temperature=NUMERIC_TEMPERATURE)  # fmt: skip
         res = generate_grasps(model, processor, scenes[r["object_id"]], r["instruction"], None,
                               options).raw  # fmt: skip
-        return res.grasps.qpos
+        return res.grasps.qpos, res.token_ids
 
     t0 = time.perf_counter()
     bar = tqdm(total=len(drawn), desc="sample", unit="prompt", disable=not progress)
     sampled = fork_map_bar(one, len(drawn), workers, "prep self sampling worker", bar, 4)
-    qpos = [g for q in sampled for g in q]
-    at = [i for i, q in enumerate(sampled) for _ in range(len(q))]
+    qpos = [g for q, _ in sampled for g in q]
+    answers = [a for _, ids in sampled for a in ids]
+    at = [i for i, (q, _) in enumerate(sampled) for _ in range(len(q))]
     bar.close()
     t_sample = time.perf_counter() - t0
     ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]
@@ -152,11 +161,39 @@ def self_samples(
             "instruction_levels": [_level(r)], "source": SOURCE,
         })  # fmt: skip
     t_annotate = time.perf_counter() - t2
+    pairs = judged_pairs(drawn, at, ids, answers, verdict, token_fingerprint(processor))
     return SelfSamples(
-        rows=out, judged=len(ids), held=len(held), prompts=len(drawn),
+        rows=out, pairs=pairs, judged=len(ids), held=len(held), prompts=len(drawn),
         rows_with_hold=len({at[j] for j in held}),
         seconds={"sample": t_sample, "judge": t_judge, "annotate": t_annotate},
     )  # fmt: skip
+
+
+def judged_pairs(
+    drawn: list[dict],
+    at: list[int],
+    ids: list[str],
+    answers: list[list[int]],
+    verdict: dict[str, bool],
+    fingerprint: str,
+) -> list[dict]:
+    """Per prompt, each sample that held paired with one that did not (the failed ones in
+    turn, reused when fewer), in sample order; a prompt with no hold or no failure gives none."""
+    by_prompt: dict[int, tuple[list[int], list[int]]] = {}
+    for j, i in enumerate(at):
+        held, failed = by_prompt.setdefault(i, ([], []))
+        (held if verdict.get(ids[j]) else failed).append(j)
+    pairs = []
+    for i in sorted(by_prompt):
+        held, failed = by_prompt[i]
+        for k, w in enumerate(held if failed else []):
+            lose = failed[k % len(failed)]
+            r = drawn[i]
+            pairs.append({"object_id": r["object_id"], "instruction": r["instruction"],
+                          "chosen": list(answers[w]), "rejected": list(answers[lose]),
+                          "chosen_id": ids[w], "rejected_id": ids[lose],
+                          "fingerprint": fingerprint})  # fmt: skip
+    return pairs
 
 
 def write_self_dataset(
@@ -186,6 +223,9 @@ def write_self_dataset(
     tmp.mkdir(parents=True)
     try:
         datasets.DatasetDict({"train": train, **kept}).save_to_disk(str(tmp / "grasps"))
+        if found.pairs:  # this round's pairs only: they are its model's token ids
+            pairs = datasets.Dataset.from_list(found.pairs, features=PREFERENCE_FEATURES)
+            pairs.save_to_disk(str(tmp / PREFERENCES))
         shutil.copytree(src / "objects", tmp / "objects")
         shutil.copytree(src / "meta", tmp / "meta")
         if (src / "tokenizer").is_dir():
@@ -206,6 +246,12 @@ def write_self_dataset(
             f"({found.judged} raw samples of {found.prompts} prompts), added to `train` "
             f"{repeat} times each (source `{SOURCE}`; `meta/info.json`, `{INFO_KEY}`).\n"
         )
+        if found.pairs:
+            text += (
+                f"\n`preferences/` holds {len(found.pairs)} judged pairs of that model's own "
+                "answers to one prompt (one held, one did not), as its token ids, for "
+                "preference fine-tuning (`train.preference_weight`).\n"
+            )
         atomic_write_text(tmp / "README.md", text)
         replace_dir(tmp, out)  # a non-dataset folder at out is refused, not replaced
     finally:

@@ -223,10 +223,35 @@ def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, 
         pieces = load_convex_pieces(obj.mesh_path, obj.scale)
         (gc,) = annotate_grasps(np.array([r["grasp"]]), pieces)
         assert gc.links == [c["link"] for c in r["contacts"]] and len(gc.links) >= 2
-    # killed while judging (10 of the 32 verdicts written): a rerun judges the rest, once each,
-    # and writes the same rows
+    # the judged pairs: each holding sample beside a failed one of its prompt, as the exact
+    # answers the model wrote (they decode to the grasps the judge saw)
     log = tmp_path / ".self.work" / "judge" / "results_force.jsonl"
     lines = log.read_text().splitlines(keepends=True)
+    verdicts = {json.loads(x)["grasp_id"]: json.loads(x)["success"] for x in lines}
+    prompt = {gid: gid.rsplit("/self", 1)[0] for gid in verdicts}
+    failing = {prompt[g] for g, ok in verdicts.items() if not ok}
+    held_ids = [g for g, ok in verdicts.items() if ok]
+    pairs = datasets.load_from_disk(str(out / "preferences"))
+    assert rec["pairs"] == len(pairs) == sum(prompt[g] in failing for g in held_ids) >= 1
+    assert sorted(pairs["chosen_id"]) == sorted(g for g in held_ids if prompt[g] in failing)
+    from dexter_lm.generation import load_model
+    from dexter_lm.training.preference import token_fingerprint
+
+    _, processor, _ = load_model(None)
+    by_id = {r["grasp_id"]: r for r in added}
+    for p in pairs:
+        assert verdicts[p["chosen_id"]] and not verdicts[p["rejected_id"]]
+        assert prompt[p["chosen_id"]] == prompt[p["rejected_id"]]
+        assert p["fingerprint"] == token_fingerprint(processor)
+        centre = processor.object_centre(objects[p["object_id"]].points)
+        a = processor.decode(p["chosen"], centre).action  # dexter29, as the rows
+        b = np.array(by_id[p["chosen_id"]]["grasp"])
+        np.testing.assert_allclose(a[:3], b[:3], atol=1e-6)
+        np.testing.assert_allclose(a[7:], b[7:], atol=1e-6)
+        qa, qb = a[3:7] / np.linalg.norm(a[3:7]), b[3:7] / np.linalg.norm(b[3:7])
+        assert abs(float(qa @ qb)) == pytest.approx(1.0, abs=1e-6)
+    # killed while judging (10 of the 32 verdicts written): a rerun judges the rest, once each,
+    # and writes the same rows
     assert len(lines) == 32
     log.write_text("".join(lines[:10]))
     # the rerun samples over two forked workers: the same samples as one process, so the kept

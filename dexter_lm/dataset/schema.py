@@ -11,6 +11,9 @@ The data engine writes it (``data_prep.dataset.build``), the trainer and every d
       tokenizer/         grasp_tokenizer.json fitted on train (dexter_lm.tokenizer), if any
       meta/info.json     schema version, layout (default dexter29), counts, build parameters
       meta/stats.json    normalization statistics of the train split
+      preferences/       Dataset of judged answer pairs (PREFERENCE_FEATURES), if any: a
+                         model's own answers to one training prompt, one that held and one
+                         that did not (``dexter prep self``), in that model's token ids
       README.md          dataset card
 
 Row fields: ``object_id`` names the object *instance* (object × scale, see
@@ -70,5 +73,20 @@ OBJECT_FEATURES = Features(
         "normals": Sequence(_XYZ32),
         "part_ids": Sequence(Value("int16")),
         "part_names": Sequence(Value("string")),
+    }
+)
+
+# one row per pair of a model's own answers to one prompt (its answer token ids, as sampled):
+# ``chosen`` held in simulation, ``rejected`` did not; ``fingerprint`` names the token meanings
+# (the sampling model's processor), since ids mean nothing under another model's bins
+PREFERENCE_FEATURES = Features(
+    {
+        "object_id": Value("string"),
+        "instruction": Value("string"),
+        "chosen": Sequence(Value("int32")),
+        "rejected": Sequence(Value("int32")),
+        "chosen_id": Value("string"),
+        "rejected_id": Value("string"),
+        "fingerprint": Value("string"),
     }
 )

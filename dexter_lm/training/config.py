@@ -277,9 +277,17 @@ class TrainConfig:
     # bin statistics, patches) is kept, since its weights are tied to those token meanings, so
     # the model section must describe that model (checked against its run_config.yaml)
     init_from: str | None = None
+    # preference fine-tuning (DPO) on the dataset's judged pairs of the init model's own answers
+    # (``dexter prep self`` writes them): the weight of that loss beside the answer loss (0: off),
+    # its beta (how far from the init model, the reference, the policy may move: smaller is
+    # farther), and the pairs per optimizer step
+    preference_weight: float = 0.0
+    preference_beta: float = 0.1
+    preference_batch: int = 8
 
     def __post_init__(self) -> None:
-        for name in ("steps", "batch_size", "grad_accum", "log_every", "save_every"):
+        for name in ("steps", "batch_size", "grad_accum", "log_every", "save_every",
+                     "preference_batch"):  # fmt: skip
             v = getattr(self, name)
             _require(isinstance(v, int) and v >= 1, f"train.{name}", v, "expected an int >= 1")
         _require(
@@ -302,6 +310,15 @@ class TrainConfig:
         _require(
             self.init_from is None or (isinstance(self.init_from, str) and self.init_from),
             "train.init_from", self.init_from, "expected a model folder or 'default'",
+        )  # fmt: skip
+        _require(self.preference_weight >= 0, "train.preference_weight", self.preference_weight,
+                 ">= 0")  # fmt: skip
+        _require(self.preference_beta > 0, "train.preference_beta", self.preference_beta, "> 0")
+        _require(
+            self.preference_weight == 0 or self.init_from is not None,
+            "train.preference_weight", self.preference_weight,
+            "needs train.init_from: the pairs are the init model's answers, and it is the "
+            "reference the loss measures against",
         )  # fmt: skip
 
 

@@ -36,6 +36,13 @@ from dexter_lm.training.build import build_model, build_processor
 from dexter_lm.training.config import RunConfig
 from dexter_lm.training.data import TrainingStream, load_grasps, load_objects
 from dexter_lm.training.losses import answer_loss
+from dexter_lm.training.preference import (
+    PairStream,
+    answer_logprobs,
+    check_pairs,
+    dpo_loss,
+    load_pairs,
+)
 
 logger = logging.getLogger(__name__)
 LOG_NAME = "train_log.jsonl"
@@ -158,6 +165,7 @@ def train(
     data_info = {"path": str(Path(data_dir).resolve()), "split": cfg.data.split,
                  "rows": len(records), "fingerprint": fingerprint}  # fmt: skip
     stream = TrainingStream(records, objects, processor, cfg.data, cfg.train.seed, train=True)
+    pairs, reference = _preference_setup(cfg, data_dir, processor, objects, acc.device)
     log_path = run / LOG_NAME
     if main:
         _truncate_log(log_path, start_step)
@@ -177,7 +185,8 @@ def train(
                 step, t.batch_size, acc.process_index, acc.num_processes, micro, t.grad_accum
             )
             batch = {k: v.to(acc.device) for k, v in stream.batch(positions).items()}
-            sync = micro == t.grad_accum - 1
+            # with pairs, their loss's backward is the one that syncs the gradients
+            sync = micro == t.grad_accum - 1 and pairs is None
             with acc.no_sync(model) if not sync else contextlib.nullcontext():
                 with acc.autocast():
                     if sigma > 0:
@@ -189,6 +198,9 @@ def train(
                 acc.backward(loss / t.grad_accum)
             step_loss += loss.detach() / t.grad_accum
             step_tokens += batch["attention_mask"].sum()
+        pref_stats: dict[str, float] = {}
+        if pairs is not None:
+            pref_stats = _preference_step(acc, model, reference, pairs, t, step)
         grad_norm = None
         if o.grad_clip > 0:
             grad_norm = acc.clip_grad_norm_(model.parameters(), o.grad_clip)
@@ -212,6 +224,7 @@ def train(
                 "grad_norm": None if grad_norm is None else float(grad_norm),
                 "tokens": all_tokens,
                 "elapsed_s": round(time.perf_counter() - t0, 3),
+                **pref_stats,
             }
             with log_path.open("a", encoding="utf-8") as f:
                 f.write(json.dumps(entry) + "\n")
@@ -235,6 +248,36 @@ def train(
         "checkpoint": str(saved) if saved is not None else None,
         "num_processes": acc.num_processes,
     }
+
+
+def _preference_setup(cfg: RunConfig, data_dir, processor, objects, device):
+    """The pair stream and the frozen reference model (``train.init_from``) of a run with
+    ``train.preference_weight`` > 0; (None, None) otherwise."""
+    if cfg.train.preference_weight <= 0:
+        return None, None
+    pairs = load_pairs(data_dir)
+    check_pairs(pairs, processor, objects, f"the run's model ({cfg.train.init_from})")
+    _, reference = load_init_model(cfg)
+    reference.requires_grad_(False)
+    reference.eval()
+    return PairStream(pairs, objects, processor, cfg.train.seed), reference.to(device)
+
+
+def _preference_step(acc, model, reference, pairs: PairStream, t, step: int) -> dict[str, float]:
+    """One step's DPO loss on its pairs, backpropagated (weighted); returns what to log."""
+    batch = pairs.batch(step, t.preference_batch, acc.process_index, acc.num_processes)
+    batch = {k: v.to(acc.device) for k, v in batch.items()}
+    inputs = {k: v for k, v in batch.items() if k != "labels"}
+    with torch.no_grad():
+        ref = answer_logprobs(reference(**inputs).logits, batch["labels"])
+    with acc.autocast():
+        policy = answer_logprobs(model(**inputs).logits, batch["labels"])
+        loss, stats = dpo_loss(policy, ref, t.preference_beta)
+    acc.backward(t.preference_weight * loss)
+    value = float(acc.reduce(loss.detach(), reduction="mean"))
+    if not math.isfinite(value):
+        raise RuntimeError(f"training diverged: preference loss {value} at step {step + 1}")
+    return {"preference_loss": value, **stats}
 
 
 def _check_same_data(
