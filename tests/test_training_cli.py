@@ -146,6 +146,11 @@ def test_probe_design_names_what_a_run_was_trained_with(tmp_path):
     (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
     assert design(tmp_path) == ("solved29, bin label sigma 1, position dropout 0, w/o ER, "
                                 "fine-tuned from ft1", "+300")  # fmt: skip
+    cfg["train"].update(preference_weight=1.0, preference_beta=0.2)
+    (tmp_path / "run_config.yaml").write_text(yaml.safe_dump(cfg))
+    assert design(tmp_path)[0].endswith("preference weight 1, preference beta 0.2, "
+                                        "fine-tuned from ft1")  # fmt: skip
+    cfg["train"].update(preference_weight=0.0, preference_beta=0.1)
     ckpt = tmp_path / "checkpoints" / "000100" / "pretrained_model"
     ckpt.mkdir(parents=True)
     (ckpt / "run_config.yaml").write_text(yaml.safe_dump(cfg))

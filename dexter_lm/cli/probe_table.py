@@ -36,6 +36,8 @@ DESIGN_KEYS = (
     ("data", "grasp_type_prompt", 0.0),
     ("model", "contact_patches", 0),
     ("model", "actions_first", False),
+    ("train", "preference_weight", 0.0),  # DPO on judged pairs beside the answer loss
+    ("train", "preference_beta", 0.1),
     ("train", "init_from", None),  # a fine-tune: its steps are on top of that model's
 )
 
