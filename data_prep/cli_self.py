@@ -93,4 +93,9 @@ def run(args: argparse.Namespace) -> int:
         f"{found.rows_with_hold} of {found.prompts} prompts); wrote {args.out} "
         f"(train: {size} rows; {len(found.pairs)} judged pairs in preferences/)"
     )
+    if not found.pairs:
+        # a model whose samples of one prompt are all alike (e.g. nothing sampled but greedy
+        # numeric bins) cannot give a held and a failed answer to the same prompt
+        print("no prompt had both a held and a failed sample, so there are no pairs for "
+              "train.preference_weight (filtered cloning on the held rows still works)")  # fmt: skip
     return 0
