@@ -96,6 +96,8 @@ def run(args: argparse.Namespace) -> int:
     if not found.pairs:
         # a model whose samples of one prompt are all alike (e.g. nothing sampled but greedy
         # numeric bins) cannot give a held and a failed answer to the same prompt
-        print("no prompt had both a held and a failed sample, so there are no pairs for "
-              "train.preference_weight (filtered cloning on the held rows still works)")  # fmt: skip
+        print(
+            "no prompt had both a held and a failed sample, so there are no pairs for "
+            "train.preference_weight (filtered cloning on the held rows still works)"
+        )
     return 0
