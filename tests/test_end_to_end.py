@@ -121,10 +121,11 @@ def test_demo_judges_every_grasp_and_writes_its_report(demo):
     # grasps of the `model` rows drawn apart from them: every one counted
     assert "| success |" in report and "parse rate: 24/24" in report
     info = json.loads((out / "demo_info.json").read_text())
-    # the unrefined rows decode their numbers greedily, as every unrefined answer does
-    assert info["raw_numeric_temperatures"] == {"action_temperature": 0.0,
-                                                "position_temperature": 0.0}  # fmt: skip
-    assert "numeric temperatures of the `model` rows: action 0.0, position 0.0" in report
+    # the unrefined rows decode their numbers greedily and their links cooler than the
+    # refined ones, as every unrefined answer does
+    assert info["raw_temperatures"] == {"link_temperature": 0.5, "action_temperature": 0.0,
+                                        "position_temperature": 0.0}  # fmt: skip
+    assert "temperatures of the `model` rows: link 0.5, action 0.0, position 0.0" in report
     methods = {"model", "model + refine", "model + refine + rank"}
     assert set(info["methods"]) == methods
     # the seeded figures are the same on a rerun on one machine, but move by a grasp between
@@ -156,8 +157,14 @@ def test_results_tables_cover_every_method(results):
     assert "steer_1+refine" in res["steering"] and "full+refine" in res["robustness"]
     assert "**Steering**" in (results / "results.md").read_text()
     assert res["raw_numeric_temperature"] == 0.0 and res["action_temperature"] is None
+    assert res["temperature"] is None and res["raw_link_temperature"] == 0.5
     page = results_page(res)
-    assert "action bins 0 in the unrefined rows, 1.0 in the refined ones" in page
+    assert "link tokens at temperature 0.5 in the unrefined rows, 1 in the refined ones" in page
+    assert "action bins 0 in the unrefined rows, 1 in the refined ones" in page
+    # a run recorded before the link temperature could be left unset: the one it sampled at
+    old = {k: v for k, v in res.items() if k not in ("raw_link_temperature", "link_temperature")}
+    page = results_page({**old, "temperature": 1.0})
+    assert "link tokens at temperature 1.0 (action bins 0 in the unrefined rows, 1 in" in page
     for split in res["methods"].values():  # the tiny dataset's rows all have a known type
         for s in split.values():
             assert 0.0 <= s["type_fidelity"] <= 1.0 and s["type_fidelity_by_type"]["untyped"] == 0
@@ -355,6 +362,17 @@ def test_demo_with_a_wrong_model_dir_says_so(tmp_path, capsys):
     assert "no DextER model" in capsys.readouterr().err
 
 
+def test_the_ablation_table_names_the_temperatures_a_probe_sampled_at():
+    from dexter_lm.cli.probe_table import _numeric
+
+    # probes before the numeric temperatures were recorded sampled every token at 1
+    assert _numeric({}) == ""
+    assert _numeric({"action_temperature": 0.0, "position_temperature": 0.0}) == " (T 0 / 0)"
+    assert _numeric({"action_temperature": 0.0, "position_temperature": 0.0,
+                     "temperature": 0.5}) == " (T 0 / 0; links T 0.5)"  # fmt: skip
+    assert _numeric({"temperature": 0.3}) == " (links T 0.3)"
+
+
 @pytest.mark.slow
 def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_path, capsys):
     """Stage 5: a tiny model in the solved layout, with contact patches, trains, samples, is
@@ -377,6 +395,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert tf["n"] == 2 and sampled["n"] == 1 and sampled["parse_rate"] == 1.0
     # the raw column is the unrefined path, which decodes the numeric tokens greedily
     assert probe["action_temperature"] == probe["position_temperature"] == 0.0
+    assert probe["temperature"] == 0.5  # the link tokens' (--temperature), as resolved
     assert np.isfinite(tf["palm_translation_mm_median"]) and sampled["success_raw"] in (0.0, 1.0)
     # the solve alone, from the reference contacts and joints: a floor near the teacher-forced
     # error of any model of this layout
@@ -405,7 +424,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert tf["success"] in (0.0, 0.5, 1.0) and f"| {100 * tf['success']:.0f} % of 2 |" in row
     held = sampled["success_uncorrected"]
     assert held in (0.0, 1.0) and f", holds {100 * held:.0f} % |" in row
-    assert row.endswith(" of 1 (T 0 / 0) |"), row
+    assert row.endswith(" of 1 (T 0 / 0; links T 0.5) |"), row
     # --keep: the rows of probes not given stay, those given are replaced, not repeated
     old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 9
     doc.write_text(text.replace(row, f"{old_row}\n{row}"))
@@ -463,7 +482,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert figures[0] == figures[1] and figures[0]["n"] == min(3, len(splits[big]))
     assert main(["probe", "--compare", str(many / "probe.json"), "--docs", str(doc)]) == 0
     row = next(line for line in doc.read_text().splitlines() if line.startswith("| probe_many"))
-    assert row.endswith(" of 1 × 3 (T 0 / 0) |"), row
+    assert row.endswith(" of 1 × 3 (T 0 / 0; links T 0.5) |"), row
     assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
                  str(many), "--samples", "0"]) == 2  # fmt: skip
     assert "--samples" in capsys.readouterr().err

@@ -287,8 +287,9 @@ def test_contact_patches_travel_with_the_processor(patched, tmp_path):
 
 
 def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
-    """Left unset, the numeric tokens of an unrefined answer are its most likely bins (the
-    answer is the grasp) and those of a refined one are sampled like every other token; given
+    """Left unset, the numeric tokens of an unrefined answer are its most likely bins and its
+    link tokens are sampled cooler (the answer is the grasp), and those of a refined one are
+    sampled like every other token, at 1; given
     their own temperatures, the action bins and contact positions are decoded at them (0:
     greedy) while the links still vary; unconstrained decoding refuses them."""
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
@@ -310,13 +311,17 @@ def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
     assert (twin.refine, twin.candidates, twin.keep_first, twin.seed) == (False, 1, False, 0)
     assert twin.numeric_temperatures() == {"action_temperature": 0.0,
                                            "position_temperature": 0.5}  # fmt: skip
+    assert GenerationOptions(refine=False).link_temperature() == 0.5
+    assert GenerationOptions().link_temperature() == 1.0
+    assert GenerationOptions(refine=False, temperature=1.0).link_temperature() == 1.0
+    assert ranked.unrefined().link_temperature() == 0.5
     default = generate_grasps(model, processor, obj, "grip", None,
                               GenerationOptions(refine=False, **kw)).raw  # fmt: skip
     plain = predict_grasps(model, processor, cloud, "grip", **kw)
-    greedy = predict_grasps(model, processor, cloud, "grip", **numeric, **kw)
+    greedy = predict_grasps(model, processor, cloud, "grip", temperature=0.5, **numeric, **kw)
     assert default.token_ids == greedy.token_ids != plain.token_ids
     assert len({tuple(t) for t in greedy.token_ids}) > 1  # the links still vary
-    hot = dict(action_temperature=1.0, position_temperature=1.0)
+    hot = dict(temperature=1.0, action_temperature=1.0, position_temperature=1.0)
     sampled = generate_grasps(model, processor, obj, "grip", None,
                               GenerationOptions(refine=False, **hot, **kw)).raw  # fmt: skip
     assert sampled.token_ids == plain.token_ids
@@ -333,11 +338,12 @@ def test_temperature_flags_are_checked_and_follow_the_grammar():
     parser = argparse.ArgumentParser()
     add_temperature_arguments(parser)
     got = temperature_options(parser.parse_args([]))
-    assert got == {"temperature": 1.0, "action_temperature": None, "position_temperature": None}
+    # left unset, the link temperature is chosen by whether the answer is refined
+    assert got == {"temperature": None, "action_temperature": None, "position_temperature": None}
     got = temperature_options(parser.parse_args(["--action-temperature", "0"]))
     assert got["action_temperature"] == 0.0 and got["position_temperature"] is None
     assert temperature_options(parser.parse_args([]), constrained=False) == {
-        "temperature": 1.0, "action_temperature": None, "position_temperature": None}  # fmt: skip
+        "temperature": None, "action_temperature": None, "position_temperature": None}  # fmt: skip
     with pytest.raises(ValueError, match="--position-temperature: must be >= 0"):
         temperature_options(parser.parse_args(["--position-temperature", "-1"]))
     with pytest.raises(ValueError, match="--action-temperature: needs the grammar"):

@@ -37,7 +37,13 @@ from dexter_lm.cli.headline import HEADLINE_BEGIN, HEADLINE_END, check_headline_
 from dexter_lm.dataset.rows import draw_rows, rows_table
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
-from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE, STEER_WITHIN
+from dexter_lm.grasp.constants import (
+    LINK_TEMPERATURE,
+    NUMERIC_TEMPERATURE,
+    RAW_LINK_TEMPERATURE,
+    RAW_NUMERIC_TEMPERATURE,
+    STEER_WITHIN,
+)
 from dexter_lm.grasp.quality import grasp_scores
 from dexter_lm.grasp.table import GraspTable
 from dexter_lm.grasp.taxonomy import known_grasp_type
@@ -131,7 +137,7 @@ def generate_for_rows(
     steer_k: int = 0,
     clouds=None,
     seed: int = 0,
-    temperature: float = 1.0,
+    temperature: float | None = None,
     refiner: GraspRefiner | None = None,
     candidates: int = 1,
     cache: ObjectCache | None = None,
@@ -324,7 +330,7 @@ def run_results(
     dexgraspnet: Path | None = None,
     workers: int = 2,
     seed: int = 0,
-    temperature: float = 1.0,
+    temperature: float | None = None,
     refine: bool = True,
     candidates: int = 4,
     action_temperature: float | None = NUMERIC_TEMPERATURE,
@@ -493,6 +499,9 @@ def run_results(
     results.update(numeric)
     # what an unset numeric temperature resolved to in the unrefined rows (GenerationOptions)
     results["raw_numeric_temperature"] = RAW_NUMERIC_TEMPERATURE
+    # and what an unset link temperature resolved to, in the unrefined and the refined rows
+    results["raw_link_temperature"] = RAW_LINK_TEMPERATURE
+    results["link_temperature"] = LINK_TEMPERATURE
     results["seconds"] = time.perf_counter() - t0
     atomic_write_text(out / "results.json", json.dumps(results, indent=1, default=float))
     atomic_write_text(out / "results.md", results_markdown(results))
@@ -543,7 +552,7 @@ def _dexgraspnet_objects(
     workers: int,
     seed: int,
     samples: int = 10,
-    temperature: float = 1.0,
+    temperature: float | None = None,
     refiner=None,
     action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE,
@@ -785,16 +794,28 @@ Grasps of no or an unknown type are left out, and the table says how many.
 """
 
 
+def _link_temp(results: dict) -> str:
+    """The link tokens' temperature as recorded (runs before it could be left unset recorded
+    the one they sampled every row at)."""
+    t = results.get("temperature")
+    if t is not None:
+        return str(t)
+    return (f"{results['raw_link_temperature']:g} in the unrefined rows, "
+            f"{results['link_temperature']:g} in the refined ones")  # fmt: skip
+
+
 def _temp(results: dict, name: str) -> str:
     """A numeric token kind's temperature as recorded (runs before it was recorded sampled every
     token at ``temperature``; left unset, it is ``raw_numeric_temperature`` in the unrefined
-    rows of runs that record that)."""
+    rows of runs that record that, and the refined rows' link temperature in the others)."""
     value = results.get(name, results.get("temperature"))
     if value is not None:
         return str(value)
     raw = results.get("raw_numeric_temperature")
     t = results.get("temperature")
-    return str(t) if raw is None else f"{raw:g} in the unrefined rows, {t} in the refined ones"
+    if t is None:
+        t = results.get("link_temperature", LINK_TEMPERATURE)
+    return str(t) if raw is None else f"{raw:g} in the unrefined rows, {t:g} in the refined ones"
 
 
 def results_page(results: dict) -> str:
@@ -812,8 +833,8 @@ def results_page(results: dict) -> str:
     if setup:
         lines += [
             f"Held-out rows: {setup.get('per_split')} per split (all of a split when it has "
-            f"fewer), one sample each at temperature {results.get('temperature')} (action "
-            f"bins {_temp(results, 'action_temperature')}, contact positions "
+            f"fewer), one sample each, its link tokens at temperature {_link_temp(results)} "
+            f"(action bins {_temp(results, 'action_temperature')}, contact positions "
             f"{_temp(results, 'position_temperature')}; 0 is greedy); the "
             f"`+ rank` rows keep the best of {setup.get('candidates')} refined samples by the "
             "Q1 of their settled contacts (no simulation). Force protocol for every row, "

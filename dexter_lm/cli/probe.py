@@ -15,11 +15,11 @@ Per split (default seen_val and unseen_obj):
   writes set to none (no rotation correction, no position residual). That is the floor the
   solve alone reaches; a model whose teacher-forced errors sit at it has not learned the
   correction;
-- **sampled** (``rows`` rows, one sample each, the row's instruction; the links at temperature
-  1 and the numeric tokens at the generation defaults unless given): the error of the
-  sampled grasp to the nearest reference grasp of the same object, and the raw force-protocol
-  success of that one sample (the unrefined path, as ``dexter generate --no-refine`` samples
-  it), optionally also of one refined sample (drawn as a refined run draws it).
+- **sampled** (``rows`` rows, one sample each, the row's instruction; the links and the numeric
+  tokens at the unrefined path's defaults unless given): the error of the sampled grasp to the
+  nearest reference grasp of the same object, and the raw force-protocol success of that one
+  sample (the unrefined path, as ``dexter generate --no-refine`` samples it), optionally also of
+  one refined sample (drawn as a refined run draws it).
 
 The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
 same rows.
@@ -183,10 +183,11 @@ def raw_options(
     seed: int,
     action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE,
+    temperature: float | None = None,
 ) -> GenerationOptions:
-    """One unrefined sample, at the given numeric temperatures (their unrefined defaults when
-    None)."""
-    return GenerationOptions(num_samples=1, refine=False, seed=seed,
+    """One unrefined sample, at the given link and numeric temperatures (their unrefined
+    defaults when None)."""
+    return GenerationOptions(num_samples=1, refine=False, seed=seed, temperature=temperature,
                              action_temperature=action_temperature,
                              position_temperature=position_temperature)  # fmt: skip
 
@@ -195,6 +196,7 @@ def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
     seed: int = 0, action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE, samples: int = 1,
+    temperature: float | None = None,
 ) -> dict:  # fmt: skip
     """``samples`` raw samples per row (one refined): errors to the nearest reference grasp of
     its object; force success raw (the share of every row's samples) and refined."""
@@ -213,7 +215,7 @@ def sampled(
         oid = r["object_id"]
         # the raw column is the unrefined path (its own numeric temperatures); the refined one
         # refines samples drawn as a refined run draws them
-        opts = raw_options(seed + i, action_temperature, position_temperature)
+        opts = raw_options(seed + i, action_temperature, position_temperature, temperature)
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None,
                               replace(opts, num_samples=samples))  # fmt: skip
         refined = None
@@ -289,13 +291,15 @@ def run_probe(
     action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE,
     samples: int = 1,
+    temperature: float | None = None,
 ) -> dict:
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
     data, objects = load_grasp_dataset(data_dir)
-    # the raw column's numeric temperatures, as the unrefined path resolves them
-    raw_t = raw_options(seed, action_temperature, position_temperature).numeric_temperatures()
-    result: dict = {"model": str(model_dir), "splits": {}, **raw_t}
+    # the raw column's temperatures, as the unrefined path resolves them
+    raw = raw_options(seed, action_temperature, position_temperature, temperature)
+    result: dict = {"model": str(model_dir), "splits": {}, "temperature": raw.link_temperature(),
+                    **raw.numeric_temperatures()}  # fmt: skip
     for split in splits:
         if split not in data or len(data[split]) == 0:
             raise ValueError(f"--splits: {split!r} is not a non-empty split of {data_dir}")
@@ -313,7 +317,7 @@ def run_probe(
         tf["reasons"] = held.get("reasons")
         smp = sampled(model, processor, draw_rows(ds, rows, seed), objects, references,
                       out / split, workers, refine, seed, action_temperature,
-                      position_temperature, samples)  # fmt: skip
+                      position_temperature, samples, temperature)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
         print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
     result["seconds"] = time.perf_counter() - t0

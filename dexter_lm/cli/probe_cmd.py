@@ -59,7 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
-    add_temperature_arguments(parser, general=False)
+    add_temperature_arguments(parser)
     parser.add_argument(
         "--compare", type=Path, nargs="+", default=None, metavar="PROBE_JSON",
         help="tabulate earlier probes side by side instead of probing",

@@ -112,11 +112,16 @@ def _floor(tf: dict, sm: dict) -> str:
 
 
 def _numeric(probe: dict) -> str:
-    """The numeric tokens' temperatures of the sampled rows where not 1 (probes that did not
-    record them sampled every token at 1)."""
+    """The sampled rows' temperatures where not 1: the numeric tokens' (probes that did not
+    record them sampled every token at 1) and the link tokens' (recorded since it could be
+    set; 1 before)."""
     t = (probe.get("action_temperature"), probe.get("position_temperature"))
     t = tuple(1.0 if v is None else float(v) for v in t)
-    return "" if t == (1.0, 1.0) else f" (T {t[0]:g} / {t[1]:g})"
+    link = float(probe.get("temperature", 1.0))
+    out = "" if t == (1.0, 1.0) else f"T {t[0]:g} / {t[1]:g}"
+    if link != 1.0:
+        out += ("; " if out else "") + f"links T {link:g}"
+    return f" ({out})" if out else ""
 
 
 COLUMNS = [

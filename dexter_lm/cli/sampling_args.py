@@ -14,10 +14,11 @@ def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = T
     ``--position-temperature``."""
     if general:
         parser.add_argument(
-            "--temperature", type=float, default=1.0,
+            "--temperature", type=float, default=None,
             help="temperature of the link tokens (which links touch, how many) and of any "
             "numeric token of a refined answer whose own temperature is not set (0: greedy; "
-            "default 1)",
+            "default: 1 for grasps that are refined, whose ranking chooses among different "
+            "samples, and 0.5 for grasps that are not, for which the sample is the grasp)",
         )  # fmt: skip
     parser.add_argument(
         "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,

@@ -3,11 +3,12 @@
 Every caller (``dexter generate``, ``dexter demo``, ``dexter results``, the Python API) goes
 through :func:`generate_grasps`, so the rules live here once:
 
-- the model samples ``num_samples × candidates`` grasps (steering contacts forced), every
-  token at ``temperature`` unless the numeric tokens (action bins, contact positions) are
-  given their own temperatures (left unset, they are the most likely bins when the answer is
-  not refined: :meth:`GenerationOptions.numeric_temperatures`); then, with ``candidates`` > 1,
-  only the first of each group is decoded so, and the others sample every token at
+- the model samples ``num_samples × candidates`` grasps (steering contacts forced), every token at
+  ``temperature`` (left unset: lower when the answer is not refined,
+  :meth:`GenerationOptions.link_temperature`) unless the numeric tokens (action bins, contact
+  positions) are given their own temperatures (left unset, they are the most likely bins when the
+  answer is not refined: :meth:`GenerationOptions.numeric_temperatures`); then, with ``candidates``
+  > 1, only the first of each group is decoded so, and the others sample every token at
   ``temperature``, for the ranking to choose among different poses;
 - with ``refine``, each is fitted to its contacts on the cloud and, when the object's convex
   pieces are known, settled on the exact geometry;
@@ -32,7 +33,12 @@ from dexter_lm.generation.predict import (
     parse_contacts,
     predict_grasps,
 )
-from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE, RAW_NUMERIC_TEMPERATURE
+from dexter_lm.grasp.constants import (
+    LINK_TEMPERATURE,
+    NUMERIC_TEMPERATURE,
+    RAW_LINK_TEMPERATURE,
+    RAW_NUMERIC_TEMPERATURE,
+)
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.opposition import GripperPose, gripper_steering
 from dexter_lm.grasp.taxonomy import with_grasp_type
@@ -71,7 +77,9 @@ class GenerationOptions:
     num_samples: int = 8  # grasps returned
     candidates: int = 1  # refined samples per returned grasp, the best kept (needs pieces)
     refine: bool = True
-    temperature: float = 1.0  # every token whose kind has no temperature of its own
+    # every token whose kind has no temperature of its own (None: by whether the answer is
+    # refined, see link_temperature)
+    temperature: float | None = None
     # the action bins' own temperature (0: the most likely bin; None: ``temperature`` when the
     # answer is refined, RAW_NUMERIC_TEMPERATURE when it is not, see numeric_temperatures)
     action_temperature: float | None = NUMERIC_TEMPERATURE
@@ -102,6 +110,15 @@ class GenerationOptions:
         """The same run without refinement: the model's own grasps, one sample per grasp (no
         ranking), at the numeric temperatures an unrefined answer resolves to."""
         return replace(self, refine=False, candidates=1, keep_first=False)
+
+    def link_temperature(self) -> float:
+        """The temperature of the link tokens (and of every token without its own): the one
+        given, or, left at None, :data:`~dexter_lm.grasp.constants.LINK_TEMPERATURE` for an
+        answer that is refined and :data:`~dexter_lm.grasp.constants.RAW_LINK_TEMPERATURE`
+        for one that is not (it is the grasp)."""
+        if self.temperature is not None:
+            return float(self.temperature)
+        return LINK_TEMPERATURE if self.refine else RAW_LINK_TEMPERATURE
 
     def numeric_temperatures(self) -> dict[str, float | None]:
         """The action and position temperatures this run samples at. One left at None is the
@@ -203,7 +220,7 @@ def generate_grasps(
     t0 = time.perf_counter()
     examples = retrieved_examples(processor, obj, o.num_samples * C, o.seed, grasp_type)
     common = dict(
-        contacts=steer or None, temperature=o.temperature, top_p=o.top_p,
+        contacts=steer or None, temperature=o.link_temperature(), top_p=o.top_p,
         batch_size=o.batch_size, constrained=o.constrained, num_threads=o.num_threads,
         normals=obj.normals,
     )  # fmt: skip

@@ -42,3 +42,11 @@ STEER_WITHIN = 0.01
 # (RAW_NUMERIC_TEMPERATURE, 0: greedy) it holds far more often
 NUMERIC_TEMPERATURE: float | None = None
 RAW_NUMERIC_TEMPERATURE = 0.0
+# the default temperature of the link tokens (which links touch, how many; every token without
+# a temperature of its own) of an answer that is not refined. Such an answer is the grasp, and a
+# contact set drawn nearer the most likely one holds more often on held-out objects (the probe's
+# link-temperature rows, docs/model.md); above 0, so that the samples of one prompt still
+# differ. A refined answer samples them at 1: refinement and ranking start from the sample, and
+# the ranking chooses among different poses
+RAW_LINK_TEMPERATURE = 0.5
+LINK_TEMPERATURE = 1.0
