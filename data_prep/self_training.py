@@ -42,7 +42,7 @@ from dexter_lm.dataset.schema import PREFERENCE_FEATURES
 from dexter_lm.generation import GraspObject, generate_grasps
 from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
-from dexter_lm.grasp.constants import LINK_TEMPERATURE, NUMERIC_TEMPERATURE
+from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import get_layout
 from dexter_lm.io.atomic import atomic_write_text
@@ -53,6 +53,9 @@ from eval.protocols import ProtocolConfig
 
 SOURCE = "self"  # the ``source`` of every self-training row
 INFO_KEY = "self_training"  # meta/info.json: how the rows were made
+# the link tokens' temperature of the raw samples (the numeric ones are greedy, as in every raw
+# answer): the model's full spread of contact sets, so that a prompt's samples differ
+SAMPLE_TEMPERATURE = 1.0
 
 
 @dataclass
@@ -112,10 +115,10 @@ def self_samples(
         r = drawn[i]
         # each prompt has its own seed, so which worker samples it changes nothing
         row_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
-        # the links at the refined runs' temperature, not the cooler one of a single raw
-        # answer: a prompt's samples must differ, to give pairs and varied rows
+        # the links at SAMPLE_TEMPERATURE, not generation's cooler default: a prompt's samples
+        # must differ, to give pairs and varied rows
         options = GenerationOptions(num_samples=samples, refine=False, seed=row_seed,
-                                    temperature=LINK_TEMPERATURE,
+                                    temperature=SAMPLE_TEMPERATURE,
                                     action_temperature=NUMERIC_TEMPERATURE,
                                     position_temperature=NUMERIC_TEMPERATURE)  # fmt: skip
         res = generate_grasps(model, processor, scenes[r["object_id"]], r["instruction"], None,

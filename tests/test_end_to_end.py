@@ -121,8 +121,8 @@ def test_demo_judges_every_grasp_and_writes_its_report(demo):
     # grasps of the `model` rows drawn apart from them: every one counted
     assert "| success |" in report and "parse rate: 24/24" in report
     info = json.loads((out / "demo_info.json").read_text())
-    # the unrefined rows decode their numbers greedily and their links cooler than the
-    # refined ones, as every unrefined answer does
+    # the unrefined rows decode their numbers greedily and their links at 0.5, as every
+    # unrefined answer does
     assert info["raw_temperatures"] == {"link_temperature": 0.5, "action_temperature": 0.0,
                                         "position_temperature": 0.0}  # fmt: skip
     assert "temperatures of the `model` rows: link 0.5, action 0.0, position 0.0" in report
@@ -158,9 +158,10 @@ def test_results_tables_cover_every_method(results):
     assert "**Steering**" in (results / "results.md").read_text()
     assert res["raw_numeric_temperature"] == 0.0 and res["action_temperature"] is None
     assert res["temperature"] is None and res["raw_link_temperature"] == 0.5
+    assert res["link_temperature"] == 0.5
     page = results_page(res)
-    assert "link tokens at temperature 0.5 in the unrefined rows, 1 in the refined ones" in page
-    assert "action bins 0 in the unrefined rows, 1 in the refined ones" in page
+    assert "link tokens at temperature 0.5 in the unrefined rows, 0.5 in the refined ones" in page
+    assert "action bins 0 in the unrefined rows, 0.5 in the refined ones" in page
     # a run recorded before the link temperature could be left unset: the one it sampled at
     old = {k: v for k, v in res.items() if k not in ("raw_link_temperature", "link_temperature")}
     page = results_page({**old, "temperature": 1.0})

@@ -287,9 +287,9 @@ def test_contact_patches_travel_with_the_processor(patched, tmp_path):
 
 
 def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
-    """Left unset, the numeric tokens of an unrefined answer are its most likely bins and its
-    link tokens are sampled cooler (the answer is the grasp), and those of a refined one are
-    sampled like every other token, at 1; given
+    """Left unset, the numeric tokens of an unrefined answer are its most likely bins (the
+    answer is the grasp), those of a refined one are sampled like every other token, and the
+    link tokens of both at the cooler defaults; given
     their own temperatures, the action bins and contact positions are decoded at them (0:
     greedy) while the links still vary; unconstrained decoding refuses them."""
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps
@@ -312,8 +312,8 @@ def test_the_pipeline_passes_the_numeric_temperatures_through(tiny, cloud):
     assert twin.numeric_temperatures() == {"action_temperature": 0.0,
                                            "position_temperature": 0.5}  # fmt: skip
     assert GenerationOptions(refine=False).link_temperature() == 0.5
-    assert GenerationOptions().link_temperature() == 1.0
-    assert GenerationOptions(refine=False, temperature=1.0).link_temperature() == 1.0
+    assert GenerationOptions().link_temperature() == 0.5
+    assert GenerationOptions(temperature=1.0).link_temperature() == 1.0
     assert ranked.unrefined().link_temperature() == 0.5
     default = generate_grasps(model, processor, obj, "grip", None,
                               GenerationOptions(refine=False, **kw)).raw  # fmt: skip

@@ -23,8 +23,7 @@ DESCRIPTION = """Run dexter-lm end to end on objects the default model never saw
      polish it where its contacts have little force closure (docs/refinement.md; --no-refine
      skips this),
   5. judge every grasp in MuJoCo, the model's own (an unrefined draw of its own, the most
-     likely numeric bins and the link tokens at 0.5 unless --action/--position-temperature
-     and --temperature say otherwise) and the
+     likely numeric bins unless --action/--position-temperature say otherwise) and the
      refined ones side by side (force protocol: six 1 N pushes, hold < 5 cm / 15 deg); with
      --candidates C, also the best of C refined samples per grasp, kept by the Q1 of its
      settled contacts (no simulation),
@@ -203,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
             drawn = [res.raw]
             if refiner is not None:
                 # the `model` rows are the unrefined path (its own temperatures, the most
-                # likely bins and cooler link tokens unless set), as in `dexter results` and
+                # likely bins unless set), as in `dexter results` and
                 # `dexter probe`; the refined rows refine samples drawn as a refined run draws them
                 unrefined = options.unrefined()
                 drawn.append(generate_grasps(model, processor, obj, text, contacts, unrefined).raw)
@@ -355,8 +354,7 @@ def _write_report(out, table, info, records, steering, parse, renders, seconds, 
               f"- run time: {seconds:.0f} s"
               + (f" (of which refinement {refine_seconds:.0f} s)" if len(summary) > 1 else ""),
               "", "`model` is what the network wrote, drawn as an unrefined run draws it (its "
-              "numbers the most likely bins and its links at a lower temperature than a refined "
-              "run's unless a temperature was set); `model + refine` "
+              "numbers the most likely bins unless a temperature was set); `model + refine` "
               "refines samples of its own draw: it fits each grasp to the "
               "contacts it wrote on the object cloud, then settles it on the object in MuJoCo "
               "(docs/refinement.md in the dexter-lm repository); `+ rank` keeps the best of "

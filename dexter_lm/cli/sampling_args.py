@@ -17,8 +17,8 @@ def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = T
             "--temperature", type=float, default=None,
             help="temperature of the link tokens (which links touch, how many) and of any "
             "numeric token of a refined answer whose own temperature is not set (0: greedy; "
-            "default: 1 for grasps that are refined, whose ranking chooses among different "
-            "samples, and 0.5 for grasps that are not, for which the sample is the grasp)",
+            "default 0.5, raw and refined: a contact set drawn nearer the most likely one "
+            "holds more often, and the samples of a prompt still differ)",
         )  # fmt: skip
     parser.add_argument(
         "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,

@@ -4,7 +4,7 @@ Every caller (``dexter generate``, ``dexter demo``, ``dexter results``, the Pyth
 through :func:`generate_grasps`, so the rules live here once:
 
 - the model samples ``num_samples × candidates`` grasps (steering contacts forced), every token at
-  ``temperature`` (left unset: lower when the answer is not refined,
+  ``temperature`` (left unset, by whether the answer is refined:
   :meth:`GenerationOptions.link_temperature`) unless the numeric tokens (action bins, contact
   positions) are given their own temperatures (left unset, they are the most likely bins when the
   answer is not refined: :meth:`GenerationOptions.numeric_temperatures`); then, with ``candidates``

@@ -43,10 +43,10 @@ STEER_WITHIN = 0.01
 NUMERIC_TEMPERATURE: float | None = None
 RAW_NUMERIC_TEMPERATURE = 0.0
 # the default temperature of the link tokens (which links touch, how many; every token without
-# a temperature of its own) of an answer that is not refined. Such an answer is the grasp, and a
-# contact set drawn nearer the most likely one holds more often on held-out objects (the probe's
-# link-temperature rows, docs/model.md); above 0, so that the samples of one prompt still
-# differ. A refined answer samples them at 1: refinement and ranking start from the sample, and
-# the ranking chooses among different poses
+# a temperature of its own), for an answer that is not refined (RAW_LINK_TEMPERATURE) and one
+# that is (LINK_TEMPERATURE). A contact set drawn nearer the most likely one holds more often on
+# held-out objects, raw and refined alike (the probe's link-temperature rows, docs/model.md);
+# above 0, so that the samples of one prompt, and a ranking's candidates, still differ. Two
+# names, since the two were measured apart and may part again
 RAW_LINK_TEMPERATURE = 0.5
-LINK_TEMPERATURE = 1.0
+LINK_TEMPERATURE = 0.5
