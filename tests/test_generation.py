@@ -366,8 +366,10 @@ def test_ranked_groups_lead_with_the_greedy_pose_and_explore_the_rest(tiny, clou
     opts = GenerationOptions(num_samples=2, candidates=2, seed=5, keep_first=True,
                              action_temperature=0.0, position_temperature=0.0)  # fmt: skip
     res = generate_grasps(model, processor, obj, "grip", None, opts)
+    # the links at the refined runs' default temperature, as the pipeline samples them
     greedy = predict_grasps(model, processor, cloud, "grip", num_samples=2, seed=5,
-                            action_temperature=0, position_temperature=0)  # fmt: skip
+                            temperature=opts.link_temperature(), action_temperature=0,
+                            position_temperature=0)  # fmt: skip
     assert len(res.raw.token_ids) == 4
     assert res.raw.token_ids[0::2] == greedy.token_ids
     assert res.raw.token_ids[1::2] != greedy.token_ids
