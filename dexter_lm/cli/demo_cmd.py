@@ -202,8 +202,8 @@ def run(args: argparse.Namespace) -> int:
             drawn = [res.raw]
             if refiner is not None:
                 # the `model` rows are the unrefined path (its own temperatures, the most
-                # likely bins unless set), as in `dexter results` and
-                # `dexter probe`; the refined rows refine samples drawn as a refined run draws them
+                # likely bins unless set), as in `dexter results` and `dexter probe`; the
+                # refined rows refine samples drawn as a refined run draws them
                 unrefined = options.unrefined()
                 drawn.append(generate_grasps(model, processor, obj, text, contacts, unrefined).raw)
             for d, want in zip(drawn, [args.samples * C, args.samples]):
