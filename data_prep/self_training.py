@@ -19,6 +19,17 @@ Every prompt with samples that held and samples that did not also gives judged p
 holding sample beside one that failed, both as the exact token ids the model wrote. They are
 written to the dataset's ``preferences/`` for preference fine-tuning (DPO,
 :mod:`dexter_lm.training.preference`), which uses the failures that filtered cloning drops.
+
+A share of the prompts (``gripper_share``) asks instead for a grasp where a parallel gripper
+would hold: the row's own grasp converted to a gripper pose (two-point opposition,
+:mod:`dexter_lm.grasp.opposition`), its type's opposing links steered to the jaws' contacts,
+as ``dexter generate --gripper`` does. Unprompted answers alone never show the model what holds
+when its contacts are pinned where a user put them. Such a sample counts as held only when it
+holds *and* its own opposition is where the gripper's is (closing axis within
+:data:`MAX_ANGLE_DEG`, centre within :data:`MAX_CENTRE_CM`): what was asked for is part of the
+verdict. Its pair's prompt carries
+the type's sentence when the model was trained with types in its prompts; the steered contacts
+are the answer's first tokens, alike in both answers of a pair.
 """
 
 from __future__ import annotations
@@ -44,7 +55,14 @@ from dexter_lm.generation.pipeline import GenerationOptions
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
-from dexter_lm.grasp.layouts import get_layout
+from dexter_lm.grasp.layouts import from_layout, get_layout
+from dexter_lm.grasp.opposition import (
+    GripperPose,
+    convert_table,
+    gripper_agreement,
+    gripper_steering,
+)
+from dexter_lm.grasp.taxonomy import with_grasp_type
 from dexter_lm.io.atomic import atomic_write_text
 from dexter_lm.parallel import fork_map_bar
 from dexter_lm.training.preference import PREFERENCES, token_fingerprint
@@ -56,6 +74,10 @@ INFO_KEY = "self_training"  # meta/info.json: how the rows were made
 # the link tokens' temperature of the raw samples (the numeric ones are greedy, as in every raw
 # answer): the model's full spread of contact sets, so that a prompt's samples differ
 SAMPLE_TEMPERATURE = 1.0
+# a gripper-prompted sample is where its gripper is when its own opposition's closing axis and
+# centre are this close to the gripper's (`dexter taxonomy`'s defaults)
+MAX_ANGLE_DEG = 15.0
+MAX_CENTRE_CM = 1.5
 
 
 @dataclass
@@ -70,6 +92,10 @@ class SelfSamples:
     prompts: int
     rows_with_hold: int
     seconds: dict[str, float]
+    gripper_prompts: int = 0  # of ``prompts``, those asked for a gripper's grasp
+    gripper_judged: int = 0
+    gripper_held: int = 0  # held, whether or not where the gripper is
+    gripper_within: int = 0  # held and where the gripper is: counted in ``held``
 
 
 def _level(row: dict) -> int:
@@ -78,6 +104,39 @@ def _level(row: dict) -> int:
     if row["instruction"] in texts and len(levels) == len(texts):
         return int(levels[texts.index(row["instruction"])])
     return 0
+
+
+def gripper_prompts(
+    drawn: list[dict], objects: dict, share: float, seed: int
+) -> dict[int, tuple[GripperPose, str, list]]:
+    """A seeded ``share`` of the drawn rows whose own grasp converts to a gripper pose (it has
+    a grasp type the templates know, and the contacts of its opposition): row index → (the
+    pose, the row's type, the steering contacts it asks for). The share is of all drawn rows,
+    at most the rows that convert."""
+    if share <= 0:
+        return {}
+    typed = [i for i, r in enumerate(drawn) if r.get("grasp_type")]
+    if not typed:
+        return {}
+    rows = [drawn[i] for i in typed]
+    qpos = np.stack([from_layout(np.asarray([r["grasp"]], np.float64),
+                                 r.get("layout") or "dexter29").qpos[0] for r in rows])  # fmt: skip
+    conversions = dict(zip(typed, convert_table(rows_table(rows, qpos, objects, SOURCE))))
+    out = {}
+    for i in typed:
+        c = conversions[i]
+        if not c.ok:
+            continue
+        t = drawn[i]["grasp_type"]
+        try:
+            steer = gripper_steering(c.gripper, objects[drawn[i]["object_id"]].points, t)
+        except ValueError:  # its closing line misses this cloud: nothing to steer to
+            continue
+        out[i] = (c.gripper, t, steer)
+    want = min(len(out), int(round(share * len(drawn))))
+    keys = sorted(out)
+    pick = np.random.default_rng([seed, 5]).permutation(len(keys))[:want]
+    return {keys[k]: out[keys[k]] for k in sorted(pick)}
 
 
 def self_samples(
@@ -90,13 +149,17 @@ def self_samples(
     samples: int = 8,
     seed: int = 0,
     workers: int = 2,
+    gripper_share: float = 0.0,
+    type_phrase: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> SelfSamples:
     """Sample ``samples`` raw grasps on each of ``rows`` training rows of ``data_dir`` (over
     ``workers`` forked processes: the same samples as one), judge them (force protocol, on
     ``workers`` processes; its verdicts are resumed from ``work_dir/judge`` after a kill), and
-    return the holding ones as rows of the dataset schema."""
+    return the holding ones as rows of the dataset schema. ``gripper_share`` of the rows are
+    prompted with their own grasp's gripper pose (module docstring), with the type's sentence
+    in the prompt when ``type_phrase``."""
     splits, objects = load_grasp_dataset(data_dir)
     train = splits["train"] if hasattr(splits, "keys") else splits
     if "source" in train.column_names:  # a grown dataset: prompts of its own rows only once
@@ -110,6 +173,14 @@ def self_samples(
     pieces = {o: load_convex_pieces(objects[o].mesh_path, objects[o].scale)
               for o in sorted({r["object_id"] for r in drawn})}  # fmt: skip
     scenes = {o: GraspObject(objects[o].points, objects[o].normals, p) for o, p in pieces.items()}
+    grippers = gripper_prompts(drawn, objects, gripper_share, seed)
+    if grippers:
+        log(f"{len(grippers)} of {len(drawn)} prompts ask for a gripper's grasp")
+
+    def prompt(i: int) -> str:
+        r = drawn[i]
+        typed = type_phrase and i in grippers
+        return with_grasp_type(r["instruction"], grippers[i][1]) if typed else r["instruction"]
 
     def one(i: int) -> tuple[np.ndarray, list[list[int]]]:
         r = drawn[i]
@@ -121,8 +192,8 @@ def self_samples(
                                     temperature=SAMPLE_TEMPERATURE,
                                     action_temperature=NUMERIC_TEMPERATURE,
                                     position_temperature=NUMERIC_TEMPERATURE)  # fmt: skip
-        res = generate_grasps(model, processor, scenes[r["object_id"]], r["instruction"], None,
-                              options).raw  # fmt: skip
+        res = generate_grasps(model, processor, scenes[r["object_id"]], prompt(i),
+                              grippers[i][2] if i in grippers else None, options).raw  # fmt: skip
         return res.grasps.qpos, res.token_ids
 
     t0 = time.perf_counter()
@@ -133,7 +204,9 @@ def self_samples(
     at = [i for i, (q, _) in enumerate(sampled) for _ in range(len(q))]
     bar.close()
     t_sample = time.perf_counter() - t0
-    ids = [f"{drawn[i]['grasp_id']}/self{seed}-{j}" for j, i in enumerate(at)]
+    # a gripper-prompted sample's id says so ("g"), for whoever reads the verdicts
+    ids = [f"{drawn[i]['grasp_id']}/self{seed}{'g' * (i in grippers)}-{j}"
+           for j, i in enumerate(at)]  # fmt: skip
     # no grasp type: a sample's type is not its prompt row's
     table = rows_table([drawn[i] for i in at], np.asarray(qpos), objects, SOURCE,
                        grasp_types=[None] * len(at), grasp_ids=ids)  # fmt: skip
@@ -146,6 +219,16 @@ def self_samples(
                            config=ProtocolConfig("force", stop_when_dropped=True))  # fmt: skip
     t_judge = time.perf_counter() - t1
     verdict = {g["grasp_id"]: bool(g.get("success")) for g in info["grasps"]}
+    prompted = [j for j, i in enumerate(at) if i in grippers]
+    gripper_held = sum(verdict.get(ids[j], False) for j in prompted)
+    if prompted:  # held, and where the gripper is: the verdict of what was asked for
+        back = convert_table(rows_table([drawn[at[j]] for j in prompted],
+                                        np.asarray(qpos)[prompted], objects, SOURCE,
+                                        grasp_types=[grippers[at[j]][1] for j in prompted],
+                                        grasp_ids=[ids[j] for j in prompted]))  # fmt: skip
+        for j, conv in zip(prompted, back):
+            agree = gripper_agreement(grippers[at[j]][0], conv, MAX_ANGLE_DEG, MAX_CENTRE_CM)
+            verdict[ids[j]] = verdict.get(ids[j], False) and agree["within"]
     held = [j for j, gid in enumerate(ids) if verdict.get(gid)]
     t2 = time.perf_counter()
     layout = dataset_layout(data_dir)  # rows are stored in the dataset's own layout
@@ -167,11 +250,14 @@ def self_samples(
             "instruction_levels": [_level(r)], "source": SOURCE,
         })  # fmt: skip
     t_annotate = time.perf_counter() - t2
-    pairs = judged_pairs(drawn, at, ids, answers, verdict, token_fingerprint(processor))
+    prompts = [prompt(i) for i in range(len(drawn))]
+    pairs = judged_pairs(drawn, at, ids, answers, verdict, token_fingerprint(processor), prompts)
     return SelfSamples(
         rows=out, pairs=pairs, judged=len(ids), held=len(held), prompts=len(drawn),
         rows_with_hold=len({at[j] for j in held}),
         seconds={"sample": t_sample, "judge": t_judge, "annotate": t_annotate},
+        gripper_prompts=len(grippers), gripper_judged=len(prompted), gripper_held=gripper_held,
+        gripper_within=sum(verdict.get(ids[j], False) for j in prompted),
     )  # fmt: skip
 
 
@@ -182,9 +268,11 @@ def judged_pairs(
     answers: list[list[int]],
     verdict: dict[str, bool],
     fingerprint: str,
+    prompts: list[str] | None = None,
 ) -> list[dict]:
     """Per prompt, each sample that held paired with one that did not (the failed ones in
-    turn, reused when fewer), in sample order; a prompt with no hold or no failure gives none."""
+    turn, reused when fewer), in sample order; a prompt with no hold or no failure gives none.
+    ``prompts`` are the instructions the rows were sampled with (default: their own)."""
     by_prompt: dict[int, tuple[list[int], list[int]]] = {}
     for j, i in enumerate(at):
         held, failed = by_prompt.setdefault(i, ([], []))
@@ -195,7 +283,8 @@ def judged_pairs(
         for k, w in enumerate(held if failed else []):
             lose = failed[k % len(failed)]
             r = drawn[i]
-            pairs.append({"object_id": r["object_id"], "instruction": r["instruction"],
+            text = r["instruction"] if prompts is None else prompts[i]
+            pairs.append({"object_id": r["object_id"], "instruction": text,
                           "chosen": list(answers[w]), "rejected": list(answers[lose]),
                           "chosen_id": ids[w], "rejected_id": ids[lose],
                           "fingerprint": fingerprint})  # fmt: skip

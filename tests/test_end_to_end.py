@@ -176,23 +176,31 @@ def test_results_tables_cover_every_method(results):
     assert done and done[-1][0] == done[-1][1], progress[-300:]
 
 
-@pytest.mark.slow
-def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, capsys):
+@pytest.fixture(scope="module")
+def ball_train(data, tmp_path_factory) -> Path:
+    """The tiny recipe's ball rows as the train split: the shipped model holds some of its raw
+    grasps of the ball (of the cylinder, the recipe's one train row, none at these seeds)."""
     import shutil
 
     import datasets
 
-    from eval.api import evaluate_grasps
-    from eval.protocols import ProtocolConfig
-
-    # the tiny recipe's ball rows as the train split: the shipped model holds some of its raw
-    # grasps of the ball (of the cylinder, the recipe's one train row, none at these seeds)
-    src = tmp_path / "ball"
+    src = tmp_path_factory.mktemp("ball") / "ball"
     splits = datasets.load_from_disk(str(data / "dataset" / "grasps"))
     datasets.DatasetDict({"train": splits["unseen_obj"], "seen_val": splits["train"]}
                          ).save_to_disk(str(src / "grasps"))  # fmt: skip
     for sub in ("objects", "meta"):
         shutil.copytree(data / "dataset" / sub, src / sub)
+    return src
+
+
+@pytest.mark.slow
+def test_self_training_rows_are_the_models_own_grasps_that_hold(ball_train, tmp_path, capsys):
+    import datasets
+
+    from eval.api import evaluate_grasps
+    from eval.protocols import ProtocolConfig
+
+    src = ball_train
     out = tmp_path / "self"
     args = ["prep", "self", "--data", str(src), "--out", str(out), "--rows", "4",
             "--samples", "8", "--repeat", "2", "--seed", "0", "--workers", "1",
@@ -274,6 +282,59 @@ def test_self_training_rows_are_the_models_own_grasps_that_hold(data, tmp_path, 
     capsys.readouterr()
     assert main(["prep", "self", "--data", str(src), "--out", str(src)]) == 2
     assert "--out: is the --data folder" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp_path):
+    from data_prep.self_training import (
+        MAX_ANGLE_DEG,
+        MAX_CENTRE_CM,
+        gripper_prompts,
+        self_samples,
+    )
+    from dexter_lm.dataset.rows import rows_table
+    from dexter_lm.generation import load_model
+    from dexter_lm.grasp.opposition import convert_table, gripper_agreement
+
+    model, processor, _ = load_model(None)
+    splits, objects = load_grasp_dataset(ball_train)
+    train = splits["train"]
+    rows = [train[i] for i in range(len(train))]
+    asked = gripper_prompts(rows, objects, 1.0, 0)
+    assert asked, "the tiny recipe's train rows convert to gripper poses"
+    assert gripper_prompts(rows, objects, 0.0, 0) == {}
+    half = gripper_prompts(rows, objects, 0.5, 0)
+    assert len(half) == min(len(asked), round(0.5 * len(rows))) and set(half) <= set(asked)
+    found = self_samples(model, processor, ball_train, tmp_path / "work", rows=len(rows),
+                         samples=8, seed=1, workers=1, gripper_share=1.0, progress=False,
+                         log=lambda _: None)  # fmt: skip
+    assert found.gripper_prompts == len(asked) and found.gripper_judged == 8 * len(asked)
+    # the verdicts the judge wrote, and each gripper sample's place against its gripper
+    log = tmp_path / "work" / "judge" / "results_force.jsonl"
+    verdicts = {json.loads(x)["grasp_id"]: json.loads(x)["success"]
+                for x in log.read_text().splitlines()}  # fmt: skip
+    g_ids = sorted(g for g in verdicts if "/self1g-" in g)
+    assert len(g_ids) == found.gripper_judged
+    assert found.gripper_held == sum(verdicts[g] for g in g_ids)
+    by_id = {r["grasp_id"]: r for r in rows}
+    drawn = [by_id[g.rsplit("/self", 1)[0]] for g in g_ids]
+    pose = {r["grasp_id"]: asked[rows.index(r)][0] for r in drawn}
+    kept = {r["grasp_id"]: r for r in found.rows}
+    for gid in g_ids:
+        if gid in kept:  # a kept gripper sample holds and sits where its gripper is
+            r, row = kept[gid], by_id[gid.rsplit("/self", 1)[0]]
+            table = rows_table([r], np.array([r["grasp"]]), objects, "self",
+                               grasp_types=[row["grasp_type"]])  # fmt: skip
+            (conv,) = convert_table(table)
+            agree = gripper_agreement(pose[row["grasp_id"]], conv, MAX_ANGLE_DEG, MAX_CENTRE_CM)
+            assert verdicts[gid] and agree["within"], (gid, agree)
+    # held is not enough: of the ball's gripper samples some held away from their gripper,
+    # and none of those is kept as a row or chosen in a pair
+    assert found.gripper_within == sum(g in kept for g in g_ids) < found.gripper_held
+    chosen = {p["chosen_id"] for p in found.pairs}
+    assert all(g in kept for g in g_ids if g in chosen)
+    assert all(verdicts[p["rejected_id"]] is False or p["rejected_id"] in g_ids
+               for p in found.pairs)  # fmt: skip
 
 
 @pytest.mark.slow

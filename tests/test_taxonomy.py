@@ -465,8 +465,8 @@ def test_convert_command(tmp_path, capsys):
 
 
 def test_taxonomy_agreement():
-    from dexter_lm.cli.taxonomy_cmd import agreement
     from dexter_lm.grasp.opposition import Conversion, Opposition
+    from dexter_lm.grasp.opposition import gripper_agreement as agreement
 
     def turned(angle):
         c, s = np.cos(angle), np.sin(angle)

@@ -254,19 +254,6 @@ def parse_gripper(text: str) -> np.ndarray:
     return values
 
 
-def trained_with_grasp_types(model_dir: Path) -> bool:
-    """Whether the model's run config put grasp types into training prompts."""
-    import yaml
-
-    path = Path(model_dir) / "run_config.yaml"
-    try:
-        cfg = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError):
-        return False
-    share = (cfg.get("data") or {}).get("grasp_type_prompt", 0.0)
-    return isinstance(share, (int, float)) and share > 0
-
-
 def gripper_arguments(args: argparse.Namespace):
     """(GripperPose or None, grasp type or None) from --gripper / --gripper-table and
     --grasp-type (a table row's type stands in when --grasp-type is not given)."""
@@ -294,6 +281,7 @@ def run(args: argparse.Namespace) -> int:
     checks.check_generate_files(args, MESH_SUFFIXES)  # outputs spare inputs; files readable
     # torch, transformers and the model only once the arguments and files are checked
     from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
+    from dexter_lm.generation.loading import trained_with_grasp_types
     from dexter_lm.geometry.convex_obj import load_convex_pieces
     from dexter_lm.grasp.table import GraspTable, write_grasp_table
 

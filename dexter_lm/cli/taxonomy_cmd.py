@@ -110,44 +110,6 @@ def check_arguments(args: argparse.Namespace) -> None:
         check_markers(args.docs, DOCS_BEGIN, DOCS_END, "--docs", "taxonomy")
 
 
-def agreement(gripper, conversion, max_angle: float, max_centre_cm: float) -> dict:
-    """How a generated grasp sits against the gripper that prompted it: its two-point
-    opposition (the gripper pose it converts to: closing axis OP1 → OP2 and centre;
-    ``angle_deg``, ``centre_cm``, ``within``; where OP1 and OP2 land against the gripper's
-    jaws, ``op1_cm`` / ``op2_cm``, and its contact vector's angle to the closing axis,
-    ``normal_deg``) and its virtual-finger line (reference contact →
-    opposing fingers' centroid and their midpoint; ``vf_*``, which also counts the
-    conversion's own deviation from that line)."""
-    from dexter_lm.grasp.opposition import axis_angle_deg
-
-    if not conversion.ok:
-        return {"converted": False, "within": False, "vf_within": False,
-                "reason": conversion.reason}  # fmt: skip
-    o, g = conversion.opposition, conversion.gripper
-    angle = axis_angle_deg(g.closing_axis, gripper.closing_axis)
-    centre = float(np.linalg.norm(g.position - gripper.position)) * 100
-    vf_angle = axis_angle_deg(o.original_axis, gripper.closing_axis)
-    vf_centre = float(np.linalg.norm(o.original_centre - gripper.position)) * 100
-    jaw1, jaw2 = gripper.jaws
-    return {
-        "converted": True,
-        "mode": o.mode,
-        "angle_deg": angle,
-        "centre_cm": centre,
-        # where its opposition lands against the gripper's: each opposition point's distance to
-        # the gripper's jaw on its side, and the contact vector's angle to the closing axis
-        # (the axis follows it: a palm grasp's is the palm contact's normal, a pad grasp's the
-        # thumb contact's normal turned into the plane of the opposing fingers' web)
-        "op1_cm": float(np.linalg.norm(o.op1 - jaw1)) * 100,
-        "op2_cm": float(np.linalg.norm(o.op2 - jaw2)) * 100,
-        "normal_deg": axis_angle_deg(o.normal, gripper.closing_axis),
-        "within": bool(angle <= max_angle and centre <= max_centre_cm),
-        "vf_angle_deg": vf_angle,
-        "vf_centre_cm": vf_centre,
-        "vf_within": bool(vf_angle <= max_angle and vf_centre <= max_centre_cm),
-    }
-
-
 def _rate(values) -> float | None:
     values = list(values)
     return float(np.mean(values)) if values else None
@@ -161,11 +123,11 @@ def run(args: argparse.Namespace) -> int:
 
     from dexter_lm.cli.convert_cmd import dataset_table
     from dexter_lm.cli.experiments import ObjectCache
-    from dexter_lm.cli.generate_cmd import trained_with_grasp_types
     from dexter_lm.dataset import load_grasp_dataset
     from dexter_lm.dataset.rows import rows_table
     from dexter_lm.generation import GenerationOptions, generate_grasps, load_model
-    from dexter_lm.grasp.opposition import convert_table, gripper_steering
+    from dexter_lm.generation.loading import trained_with_grasp_types
+    from dexter_lm.grasp.opposition import convert_table, gripper_agreement, gripper_steering
     from dexter_lm.grasp.table import write_grasp_table
     from dexter_lm.io.atomic import atomic_write_json, atomic_write_text
     from dexter_lm.refinement import GraspRefiner
@@ -236,7 +198,8 @@ def run(args: argparse.Namespace) -> int:
         gen = rows_table(rows, qpos[arm], objects, f"dexter-lm/{arm}", grasp_types=types)
         write_grasp_table(args.out / arm / "grasps.parquet", gen)
         back = convert_table(gen)
-        agree = [agreement(g, c, args.max_angle, args.max_centre) for g, c in zip(grippers, back)]
+        agree = [gripper_agreement(g, c, args.max_angle, args.max_centre)
+                 for g, c in zip(grippers, back)]  # fmt: skip
         info = evaluate_grasps(
             gen,
             "force",

@@ -53,3 +53,16 @@ def load_model(
     processor = DexterProcessor.from_pretrained(model_dir)
     model = DexterForGraspGeneration.from_pretrained(model_dir).eval()
     return model, processor, model_dir
+
+
+def trained_with_grasp_types(model_dir: Path) -> bool:
+    """Whether the model's run config put grasp types into training prompts."""
+    import yaml
+
+    path = Path(model_dir) / "run_config.yaml"
+    try:
+        cfg = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except (OSError, yaml.YAMLError):
+        return False
+    share = (cfg.get("data") or {}).get("grasp_type_prompt", 0.0)
+    return isinstance(share, (int, float)) and share > 0

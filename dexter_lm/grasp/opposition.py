@@ -523,6 +523,44 @@ def axis_angle_deg(a: np.ndarray, b: np.ndarray, signed: bool = False) -> float:
     return angle if signed else min(angle, 180.0 - angle)
 
 
+def gripper_agreement(
+    gripper: GripperPose, conversion: Conversion, max_angle: float, max_centre_cm: float
+) -> dict:
+    """How a generated grasp sits against the gripper that prompted it: its two-point
+    opposition (the gripper pose it converts to: closing axis OP1 → OP2 and centre;
+    ``angle_deg``, ``centre_cm``, ``within``; where OP1 and OP2 land against the gripper's
+    jaws, ``op1_cm`` / ``op2_cm``, and its contact vector's angle to the closing axis,
+    ``normal_deg``) and its virtual-finger line (reference contact →
+    opposing fingers' centroid and their midpoint; ``vf_*``, which also counts the
+    conversion's own deviation from that line)."""
+    if not conversion.ok:
+        return {"converted": False, "within": False, "vf_within": False,
+                "reason": conversion.reason}  # fmt: skip
+    o, g = conversion.opposition, conversion.gripper
+    angle = axis_angle_deg(g.closing_axis, gripper.closing_axis)
+    centre = float(np.linalg.norm(g.position - gripper.position)) * 100
+    vf_angle = axis_angle_deg(o.original_axis, gripper.closing_axis)
+    vf_centre = float(np.linalg.norm(o.original_centre - gripper.position)) * 100
+    jaw1, jaw2 = gripper.jaws
+    return {
+        "converted": True,
+        "mode": o.mode,
+        "angle_deg": angle,
+        "centre_cm": centre,
+        # where its opposition lands against the gripper's: each opposition point's distance to
+        # the gripper's jaw on its side, and the contact vector's angle to the closing axis
+        # (the axis follows it: a palm grasp's is the palm contact's normal, a pad grasp's the
+        # thumb contact's normal turned into the plane of the opposing fingers' web)
+        "op1_cm": float(np.linalg.norm(o.op1 - jaw1)) * 100,
+        "op2_cm": float(np.linalg.norm(o.op2 - jaw2)) * 100,
+        "normal_deg": axis_angle_deg(o.normal, gripper.closing_axis),
+        "within": bool(angle <= max_angle and centre <= max_centre_cm),
+        "vf_angle_deg": vf_angle,
+        "vf_centre_cm": vf_centre,
+        "vf_within": bool(vf_angle <= max_angle and vf_centre <= max_centre_cm),
+    }
+
+
 # m: the cloud points within this distance of a gripper's closing line are where its jaws
 # can meet the object (doubled once when too few lie that close)
 LINE_RADIUS = 0.003
