@@ -54,7 +54,7 @@ train:
   keep_checkpoints: 2
   num_threads: 2
   bin_label_sigma: 1.0
-  init_from: runs/self/ftP3
+  init_from: runs/self/ftP4
   preference_weight: 1.0
   preference_beta: 0.1
   preference_batch: 8
