@@ -25,11 +25,11 @@ would hold: the row's own grasp converted to a gripper pose (two-point oppositio
 :mod:`dexter_lm.grasp.opposition`), its type's opposing links steered to the jaws' contacts,
 as ``dexter generate --gripper`` does. Unprompted answers alone never show the model what holds
 when its contacts are pinned where a user put them. Such a sample counts as held only when it
-holds *and* its own opposition is where the gripper's is (closing axis within
-:data:`MAX_ANGLE_DEG`, centre within :data:`MAX_CENTRE_CM`): what was asked for is part of the
-verdict. Its pair's prompt carries
-the type's sentence when the model was trained with types in its prompts; the steered contacts
-are the answer's first tokens, alike in both answers of a pair.
+holds *and* its own opposition is where the gripper's is (closing axis and centre within
+``WITHIN_ANGLE_DEG`` and ``WITHIN_CENTRE_CM`` of the gripper's, as ``dexter taxonomy`` counts
+*within*): what was asked for is part of the verdict. Its pair's prompt carries the type's
+sentence when the model was trained with types in its prompts; the steered contacts are the
+answer's first tokens, alike in both answers of a pair.
 """
 
 from __future__ import annotations
@@ -57,6 +57,8 @@ from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
 from dexter_lm.grasp.grasp import Grasp
 from dexter_lm.grasp.layouts import from_layout, get_layout
 from dexter_lm.grasp.opposition import (
+    WITHIN_ANGLE_DEG,
+    WITHIN_CENTRE_CM,
     GripperPose,
     convert_table,
     gripper_agreement,
@@ -74,10 +76,6 @@ INFO_KEY = "self_training"  # meta/info.json: how the rows were made
 # the link tokens' temperature of the raw samples (the numeric ones are greedy, as in every raw
 # answer): the model's full spread of contact sets, so that a prompt's samples differ
 SAMPLE_TEMPERATURE = 1.0
-# a gripper-prompted sample is where its gripper is when its own opposition's closing axis and
-# centre are this close to the gripper's (`dexter taxonomy`'s defaults)
-MAX_ANGLE_DEG = 15.0
-MAX_CENTRE_CM = 1.5
 
 
 @dataclass
@@ -227,7 +225,8 @@ def self_samples(
                                         grasp_types=[grippers[at[j]][1] for j in prompted],
                                         grasp_ids=[ids[j] for j in prompted]))  # fmt: skip
         for j, conv in zip(prompted, back):
-            agree = gripper_agreement(grippers[at[j]][0], conv, MAX_ANGLE_DEG, MAX_CENTRE_CM)
+            agree = gripper_agreement(grippers[at[j]][0], conv, WITHIN_ANGLE_DEG,
+                                      WITHIN_CENTRE_CM)  # fmt: skip
             verdict[ids[j]] = verdict.get(ids[j], False) and agree["within"]
     held = [j for j, gid in enumerate(ids) if verdict.get(gid)]
     t2 = time.perf_counter()

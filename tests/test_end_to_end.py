@@ -286,15 +286,15 @@ def test_self_training_rows_are_the_models_own_grasps_that_hold(ball_train, tmp_
 
 @pytest.mark.slow
 def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp_path):
-    from data_prep.self_training import (
-        MAX_ANGLE_DEG,
-        MAX_CENTRE_CM,
-        gripper_prompts,
-        self_samples,
-    )
+    from data_prep.self_training import gripper_prompts, self_samples
     from dexter_lm.dataset.rows import rows_table
     from dexter_lm.generation import load_model
-    from dexter_lm.grasp.opposition import convert_table, gripper_agreement
+    from dexter_lm.grasp.opposition import (
+        WITHIN_ANGLE_DEG,
+        WITHIN_CENTRE_CM,
+        convert_table,
+        gripper_agreement,
+    )
 
     model, processor, _ = load_model(None)
     splits, objects = load_grasp_dataset(ball_train)
@@ -306,14 +306,14 @@ def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp
     half = gripper_prompts(rows, objects, 0.5, 0)
     assert len(half) == min(len(asked), round(0.5 * len(rows))) and set(half) <= set(asked)
     found = self_samples(model, processor, ball_train, tmp_path / "work", rows=len(rows),
-                         samples=8, seed=1, workers=1, gripper_share=1.0, progress=False,
+                         samples=8, seed=4, workers=1, gripper_share=1.0, progress=False,
                          log=lambda _: None)  # fmt: skip
     assert found.gripper_prompts == len(asked) and found.gripper_judged == 8 * len(asked)
     # the verdicts the judge wrote, and each gripper sample's place against its gripper
     log = tmp_path / "work" / "judge" / "results_force.jsonl"
     verdicts = {json.loads(x)["grasp_id"]: json.loads(x)["success"]
                 for x in log.read_text().splitlines()}  # fmt: skip
-    g_ids = sorted(g for g in verdicts if "/self1g-" in g)
+    g_ids = sorted(g for g in verdicts if "/self4g-" in g)
     assert len(g_ids) == found.gripper_judged
     assert found.gripper_held == sum(verdicts[g] for g in g_ids)
     by_id = {r["grasp_id"]: r for r in rows}
@@ -326,7 +326,8 @@ def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp
             table = rows_table([r], np.array([r["grasp"]]), objects, "self",
                                grasp_types=[row["grasp_type"]])  # fmt: skip
             (conv,) = convert_table(table)
-            agree = gripper_agreement(pose[row["grasp_id"]], conv, MAX_ANGLE_DEG, MAX_CENTRE_CM)
+            agree = gripper_agreement(pose[row["grasp_id"]], conv, WITHIN_ANGLE_DEG,
+                                      WITHIN_CENTRE_CM)  # fmt: skip
             assert verdicts[gid] and agree["within"], (gid, agree)
     # held is not enough: of the ball's gripper samples some held away from their gripper,
     # and none of those is kept as a row or chosen in a pair

@@ -13,6 +13,7 @@ import numpy as np
 
 from dexter_lm.cli.checks import model_option
 from dexter_lm.cli.sampling_args import add_temperature_arguments, temperature_options
+from dexter_lm.grasp.opposition import WITHIN_ANGLE_DEG, WITHIN_CENTRE_CM
 from dexter_lm.io.paths import check_output_dir
 
 DESCRIPTION = """Measure generation from parallel-gripper poses on a dataset's held-out rows.
@@ -70,8 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write the command and its tables between this file's taxonomy markers "
         "(docs/taxonomy.md), so the page's figures are the command's",
     )  # fmt: skip
-    parser.add_argument("--max-angle", type=float, default=15.0, help="degrees (15)")
-    parser.add_argument("--max-centre", type=float, default=1.5, help="cm (1.5)")
+    parser.add_argument("--max-angle", type=float, default=WITHIN_ANGLE_DEG,
+                        help=f"degrees ({WITHIN_ANGLE_DEG:g})")  # fmt: skip
+    parser.add_argument("--max-centre", type=float, default=WITHIN_CENTRE_CM,
+                        help=f"cm ({WITHIN_CENTRE_CM:g})")  # fmt: skip
 
 
 DOCS_BEGIN = "<!-- dexter taxonomy: shipped model (written by `dexter taxonomy ... --docs`) -->"

@@ -523,6 +523,12 @@ def axis_angle_deg(a: np.ndarray, b: np.ndarray, signed: bool = False) -> float:
     return angle if signed else min(angle, 180.0 - angle)
 
 
+# a grasp is where a gripper is when its own two-point opposition's closing axis and centre are
+# this close to the gripper's (issue targets: 15° and 1.5 cm)
+WITHIN_ANGLE_DEG = 15.0
+WITHIN_CENTRE_CM = 1.5
+
+
 def gripper_agreement(
     gripper: GripperPose, conversion: Conversion, max_angle: float, max_centre_cm: float
 ) -> dict:
