@@ -105,20 +105,19 @@ def _level(row: dict) -> int:
 
 
 def gripper_prompts(
-    drawn: list[dict], objects: dict, share: float, seed: int
+    drawn: list[dict], objects: dict, share: float, seed: int, layout: str = "dexter29"
 ) -> dict[int, tuple[GripperPose, str, list]]:
     """A seeded ``share`` of the drawn rows whose own grasp converts to a gripper pose (it has
     a grasp type the templates know, and the contacts of its opposition): row index → (the
     pose, the row's type, the steering contacts it asks for). The share is of all drawn rows,
-    at most the rows that convert."""
+    at most the rows that convert. ``layout``: the rows' grasp layout (the dataset's)."""
     if share <= 0:
         return {}
     typed = [i for i, r in enumerate(drawn) if r.get("grasp_type")]
     if not typed:
         return {}
     rows = [drawn[i] for i in typed]
-    qpos = np.stack([from_layout(np.asarray([r["grasp"]], np.float64),
-                                 r.get("layout") or "dexter29").qpos[0] for r in rows])  # fmt: skip
+    qpos = from_layout(np.asarray([r["grasp"] for r in rows], np.float64), layout).qpos
     conversions = dict(zip(typed, convert_table(rows_table(rows, qpos, objects, SOURCE))))
     out = {}
     for i in typed:
@@ -171,7 +170,8 @@ def self_samples(
     pieces = {o: load_convex_pieces(objects[o].mesh_path, objects[o].scale)
               for o in sorted({r["object_id"] for r in drawn})}  # fmt: skip
     scenes = {o: GraspObject(objects[o].points, objects[o].normals, p) for o, p in pieces.items()}
-    grippers = gripper_prompts(drawn, objects, gripper_share, seed)
+    layout = dataset_layout(data_dir)  # rows are stored in the dataset's own layout
+    grippers = gripper_prompts(drawn, objects, gripper_share, seed, layout)
     if grippers:
         log(f"{len(grippers)} of {len(drawn)} prompts ask for a gripper's grasp")
 
@@ -230,7 +230,6 @@ def self_samples(
             verdict[ids[j]] = verdict.get(ids[j], False) and agree["within"]
     held = [j for j, gid in enumerate(ids) if verdict.get(gid)]
     t2 = time.perf_counter()
-    layout = dataset_layout(data_dir)  # rows are stored in the dataset's own layout
     encoded = get_layout(layout).encode(Grasp(np.asarray(qpos)[held])) if held else []
     out = []
     for n, j in enumerate(held):

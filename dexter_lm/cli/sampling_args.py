@@ -6,20 +6,19 @@ from __future__ import annotations
 
 import argparse
 
-from dexter_lm.grasp.constants import NUMERIC_TEMPERATURE
+from dexter_lm.grasp.constants import LINK_TEMPERATURE, NUMERIC_TEMPERATURE, RAW_LINK_TEMPERATURE
 
 
-def add_temperature_arguments(parser: argparse.ArgumentParser, general: bool = True) -> None:
-    """``--temperature`` (with ``general``), ``--action-temperature`` and
-    ``--position-temperature``."""
-    if general:
-        parser.add_argument(
-            "--temperature", type=float, default=None,
-            help="temperature of the link tokens (which links touch, how many) and of any "
-            "numeric token of a refined answer whose own temperature is not set (0: greedy; "
-            "default 0.5, raw and refined: a contact set drawn nearer the most likely one "
-            "holds more often, and the samples of a prompt still differ)",
-        )  # fmt: skip
+def add_temperature_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--temperature``, ``--action-temperature`` and ``--position-temperature``."""
+    parser.add_argument(
+        "--temperature", type=float, default=None,
+        help="temperature of the link tokens (which links touch, how many) and of any "
+        "numeric token of a refined answer whose own temperature is not set (0: greedy; "
+        f"default {RAW_LINK_TEMPERATURE:g} raw, {LINK_TEMPERATURE:g} refined: a contact set "
+        "drawn nearer the most likely one holds more often, and the samples of a prompt still "
+        "differ)",
+    )  # fmt: skip
     parser.add_argument(
         "--action-temperature", type=float, default=NUMERIC_TEMPERATURE,
         help="temperature of the action bins alone (the joints and the palm pose; 0: the most "
@@ -38,10 +37,7 @@ def temperature_options(args: argparse.Namespace, constrained: bool = True) -> d
     """The validated temperatures as :class:`~dexter_lm.generation.GenerationOptions` fields.
     Unconstrained decoding has no bins to tell apart, so it refuses the numeric ones."""
     out = {}
-    names = ["action_temperature", "position_temperature"]
-    if hasattr(args, "temperature"):
-        names.insert(0, "temperature")
-    for name in names:
+    for name in ("temperature", "action_temperature", "position_temperature"):
         value = getattr(args, name)
         flag = "--" + name.replace("_", "-")
         if value is not None and not value >= 0:  # 0 is greedy decoding; NaN fails too
