@@ -21,6 +21,7 @@ from data_prep.dataset import load_grasp_dataset
 from dexter_lm.cli import main
 from dexter_lm.cli.experiments import (
     _summary,
+    headline_table,
     hidden_point_removal,
     partial_noisy_cloud,
     results_markdown,
@@ -339,6 +340,28 @@ def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp
 
 
 @pytest.mark.slow
+def test_results_judge_a_held_out_family_where_the_dataset_has_one(data, run, tmp_path):
+    """A dataset built with --unseen-families gets its unseen_family split judged beside the
+    others, in the tables and the headline; a dataset without one (the recipe's) has none."""
+    built = tmp_path / "family"
+    assert main(["prep", "build", "--tables", str(data / "synth" / "grasps.parquet"),
+                 "--objects", str(data / "objects"), "--out", str(built),
+                 "--unseen-objects", "0", "--unseen-families", "ball", "--num-points", "1024",
+                 "--no-progress"]) == 0  # fmt: skip
+    out = tmp_path / "results"
+    assert main(["results", "--data", str(built), "--model", str(run), "--out", str(out),
+                 "--per-split", "2", "--gravity-per-split", "1", "--workers", "1",
+                 "--no-refine", "--candidates", "1"]) == 0  # fmt: skip
+    res = json.loads((out / "results.json").read_text())
+    family = res["methods"]["unseen_family"]
+    assert family["model"]["n"] == 2 and family["dataset"]["n"] == 2
+    assert family["dataset"]["chamfer_cm"] == pytest.approx(0.0, abs=1e-9)
+    assert "unseen_obj" not in res["methods"]  # no held-out objects: no such split
+    assert "**unseen_family**" in (out / "results.md").read_text()
+    assert "unseen_family" in headline_table(res).splitlines()[0]
+
+
+@pytest.mark.slow
 def test_refined_retrieval_settles_the_drawn_grasps_on_the_rows_object(data):
     splits, objects = load_grasp_dataset(data / "dataset")
     rows = [splits["unseen_obj"][i] for i in range(2)]
@@ -487,9 +510,9 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert tf["success"] in (0.0, 0.5, 1.0) and f"| {100 * tf['success']:.0f} % of 2 |" in row
     held = sampled["success_uncorrected"]
     assert held in (0.0, 1.0) and f", holds {100 * held:.0f} % |" in row
-    assert row.endswith(" of 1 (T 0 / 0; links T 0.5) |"), row
+    assert row.endswith(" of 1 (T 0 / 0; links T 0.5) | – |"), row  # not refined: –
     # --keep: the rows of probes not given stay, those given are replaced, not repeated
-    old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 9
+    old_row = "| probe_gone | dexter29 | 10 | seen_val |" + " 1 |" * 10
     doc.write_text(text.replace(row, f"{old_row}\n{row}"))
     assert main(["probe", "--compare", str(out / "probe.json"), "--docs", str(doc),
                  "--keep"]) == 0  # fmt: skip
@@ -506,7 +529,7 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
                  "--keep"]) == 0  # fmt: skip
     rows = [line for line in doc.read_text().splitlines() if line.startswith("| probe_")]
     assert rows == [
-        "| probe_gone | d | 10 | seen_val | 1 | 2 | 3 | 4 | – | 5 / 6 | 7 | 8 | 0 % of 24 |",
+        "| probe_gone | d | 10 | seen_val | 1 | 2 | 3 | 4 | – | 5 / 6 | 7 | 8 | 0 % of 24 | – |",
         row,
     ]
     # the old table's separator row is not kept as a row: the table has one, under its header
@@ -545,7 +568,25 @@ def test_probe_measures_a_solved_model_and_writes_the_ablation_table(data, tmp_p
     assert figures[0] == figures[1] and figures[0]["n"] == min(3, len(splits[big]))
     assert main(["probe", "--compare", str(many / "probe.json"), "--docs", str(doc)]) == 0
     row = next(line for line in doc.read_text().splitlines() if line.startswith("| probe_many"))
-    assert row.endswith(" of 1 × 3 (T 0 / 0; links T 0.5) |"), row
+    assert row.endswith(" of 1 × 3 (T 0 / 0; links T 0.5) | – |"), row
+    # --refine --candidates: the refined sample and the best of K, from one run, both judged
+    ranked = tmp_path / "probe_ranked"
+    assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                 str(ranked), "--splits", split, "--rows", "1", "--tf-rows", "1",
+                 "--workers", "1", "--refine", "--candidates", "2"]) == 0  # fmt: skip
+    got = json.loads((ranked / "probe.json").read_text())["splits"][split]["sampled"]
+    assert got["candidates"] == 2
+    assert got["success_refined"] in (0.0, 1.0) and got["success_ranked"] in (0.0, 1.0)
+    for name in ("refined", "ranked"):
+        assert len((ranked / split / name / "results_force.jsonl").read_text().splitlines()) == 1
+    assert main(["probe", "--compare", str(ranked / "probe.json"), "--docs", str(doc)]) == 0
+    row = next(line for line in doc.read_text().splitlines() if line.startswith("| probe_rank"))
+    cell = f"{100 * got['success_refined']:.0f} % / {100 * got['success_ranked']:.0f} %"
+    assert row.endswith(f"| {cell} (best of 2) of 1 |"), row
+    capsys.readouterr()  # ranking needs --refine
+    assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
+                 str(ranked), "--candidates", "2"]) == 2  # fmt: skip
+    assert "--refine" in capsys.readouterr().err
     assert main(["probe", "--model", str(run), "--data", str(data / "dataset"), "--out",
                  str(many), "--samples", "0"]) == 2  # fmt: skip
     assert "--samples" in capsys.readouterr().err

@@ -2,7 +2,7 @@
 (``dexter results``).
 
 On the held-out splits of a dataset built by the data engine (unseen objects, unseen grasp
-types, both), four methods are judged with the same protocol and the same derive rule:
+types, both, and unseen object families where it holds some out), four methods are judged with the same protocol and the same derive rule:
 
 - ``model``: the DextER model (one sample per held-out row, its instruction);
 - ``w/o ER``: the same model trained without contact reasoning (actions only), if given;
@@ -58,7 +58,9 @@ from dexter_lm.parallel import fork_map
 from dexter_lm.refinement import GraspRefiner
 from eval.api import evaluate_grasps
 
-SPLITS = ("unseen_obj", "unseen_grasp", "unseen_both")
+# the held-out splits, each judged where the dataset has rows in it (unseen_family, whole object
+# families held out, only in datasets built with --unseen-families)
+SPLITS = ("unseen_obj", "unseen_grasp", "unseen_both", "unseen_family")
 # Steer-0 … Steer-5: the first k reference contacts forced
 STEER_KS = range(6)
 METRICS = ["penetration", "q1", "contact", "diversity", "chamfer", "type_fidelity"]

@@ -19,7 +19,8 @@ Per split (default seen_val and unseen_obj):
   tokens at the unrefined path's defaults unless given): the error of the sampled grasp to the
   nearest reference grasp of the same object, and the raw force-protocol success of that one
   sample (the unrefined path, as ``dexter generate --no-refine`` samples it), optionally also of
-  one refined sample (drawn as a refined run draws it).
+  one refined sample (drawn as a refined run draws it) and of the best of ``candidates``
+  refined samples (ranked as a refined run ranks them; the first of them is the refined one).
 
 The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
 same rows.
@@ -196,10 +197,13 @@ def sampled(
     model, processor, rows, objects, references, out: Path, workers: int, refine: bool,
     seed: int = 0, action_temperature: float | None = NUMERIC_TEMPERATURE,
     position_temperature: float | None = NUMERIC_TEMPERATURE, samples: int = 1,
-    temperature: float | None = None,
+    temperature: float | None = None, candidates: int = 1,
 ) -> dict:  # fmt: skip
     """``samples`` raw samples per row (one refined): errors to the nearest reference grasp of
-    its object; force success raw (the share of every row's samples) and refined."""
+    its object; force success raw (the share of every row's samples) and refined; with
+    ``candidates`` > 1 also ranked (the best of that many refined samples by the Q1 of its
+    settled contacts, as ``dexter generate --candidates`` keeps it), whose first candidate is
+    the refined one."""
     refiner = GraspRefiner() if refine else None
     cache: dict[str, GraspObject] = {}
     for r in rows:  # built once here, so that forked workers inherit them
@@ -218,12 +222,17 @@ def sampled(
         opts = raw_options(seed + i, action_temperature, position_temperature, temperature)
         res = generate_grasps(model, processor, cache[oid], r["instruction"], None,
                               replace(opts, num_samples=samples))  # fmt: skip
-        refined = None
+        refined = ranked = None
         if refine:
+            ranking = candidates > 1
             got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
-                                  replace(opts, refine=True), refiner)  # fmt: skip
-            refined = got.grasps.grasps.qpos[0]
-        return res.raw.grasps.qpos, refined, res.raw.stats["parsed"], res.raw.stats["sampled"]
+                                  replace(opts, refine=True, candidates=candidates,
+                                          keep_first=ranking), refiner)  # fmt: skip
+            # the first candidate of a ranked group is the one-sample refined grasp
+            refined = (got.first if ranking else got.grasps).grasps.qpos[0]
+            ranked = got.grasps.grasps.qpos[0] if ranking else None
+        raw = res.raw
+        return raw.grasps.qpos, refined, raw.stats["parsed"], raw.stats["sampled"], ranked
 
     # every row has its own seed, so the rows may be shared out over forked workers; a few
     # rows at a time, so that the bar moves
@@ -241,6 +250,7 @@ def sampled(
     out_stats = {
         "n": len(rows),
         "samples": samples,
+        **({"candidates": candidates} if refine else {}),
         "parse_rate": parsed / max(sampled_n, 1),
         "nearest_translation_mm_median": 1e3 * float(np.median(errs[:, 0])),
         "nearest_rotation_deg_median": float(np.median(errs[:, 1])),
@@ -249,6 +259,8 @@ def sampled(
     variants = [("raw", raw_q, raw_rows)]
     if refine:
         variants.append(("refined", ref_q, list(range(len(rows)))))
+        if candidates > 1:
+            variants.append(("ranked", [d[4] for d in done], list(range(len(rows)))))
     if processor.anchored is not None and processor.with_contacts:
         # the layout's ceiling: each row's own answer decoded with no correction, what a model
         # that wrote the reference's contacts, patches and joints would get without any
@@ -292,7 +304,10 @@ def run_probe(
     position_temperature: float | None = NUMERIC_TEMPERATURE,
     samples: int = 1,
     temperature: float | None = None,
+    candidates: int = 1,
 ) -> dict:
+    if candidates > 1 and not refine:
+        raise ValueError("candidates: ranking scores refined grasps; give --refine as well")
     t0 = time.perf_counter()
     model, processor, model_dir = load_model(model_path)
     data, objects = load_grasp_dataset(data_dir)
@@ -317,7 +332,7 @@ def run_probe(
         tf["reasons"] = held.get("reasons")
         smp = sampled(model, processor, draw_rows(ds, rows, seed), objects, references,
                       out / split, workers, refine, seed, action_temperature,
-                      position_temperature, samples, temperature)  # fmt: skip
+                      position_temperature, samples, temperature, candidates)  # fmt: skip
         result["splits"][split] = {"teacher_forced": tf, "sampled": smp}
         print(f"{split}: teacher-forced {tf}\n{split}: sampled {smp}", flush=True)
     result["seconds"] = time.perf_counter() - t0

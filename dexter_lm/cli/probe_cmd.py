@@ -18,7 +18,8 @@ unseen_obj), so that every change to the model is measured the same way before a
                   force-protocol success of those answers (reference contacts, model's actions)
   sampled         one sample per row (--samples N: N raw samples per row): error to the
                   nearest reference grasp of the object, and the raw force-protocol success,
-                  the share of all the samples (--refine: also one refined sample per row);
+                  the share of all the samples (--refine: also one refined sample per row;
+                  --candidates K: and the best of K refined samples, ranked);
                   for an anchored layout also the success of each row's reference contacts,
                   patches and joints decoded with no correction (the layout's ceiling)
 
@@ -59,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--refine", action="store_true", help="also judge the refined samples")
+    parser.add_argument(
+        "--candidates", type=int, default=1,
+        help="with --refine: also judge the best of this many refined samples per row, ranked "
+        "by the Q1 of their settled contacts as `dexter generate --candidates` ranks them "
+        "(1: no ranking); the first of them is the refined sample, so both come from one run",
+    )  # fmt: skip
     add_temperature_arguments(parser)
     parser.add_argument(
         "--compare", type=Path, nargs="+", default=None, metavar="PROBE_JSON",
@@ -98,9 +105,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--docs: only with --compare")
     if args.data is None or args.out is None:
         raise ValueError("--data and --out are required (or --compare PROBE_JSON ...)")
-    for name in ("rows", "tf_rows", "workers", "samples"):
+    for name in ("rows", "tf_rows", "workers", "samples", "candidates"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(args, name)}")
+    if args.candidates > 1 and not args.refine:
+        raise ValueError("--candidates: ranking scores refined grasps; give --refine as well")
     if not args.data.is_dir():
         raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder")
     if args.model is not None and not args.model.exists():
@@ -112,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_probe(
         args.model, args.data, args.out, splits=splits, rows=args.rows, tf_rows=args.tf_rows,
         workers=args.workers, refine=args.refine, seed=args.seed, samples=args.samples,
+        candidates=args.candidates,
         **temperature_options(args),
     )  # fmt: skip
     atomic_write_json(args.out / "probe.json", result)

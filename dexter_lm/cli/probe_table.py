@@ -124,10 +124,22 @@ def _numeric(probe: dict) -> str:
     return f" ({out})" if out else ""
 
 
+def _refined(sm: dict) -> str:
+    """The refined sample's success and, where the probe ranked, the best-of-K's (–: not
+    judged)."""
+    ref, ranked = sm.get("success_refined"), sm.get("success_ranked")
+    if ref is None:
+        return "–"
+    out = f"{100 * ref:.0f} %"
+    if ranked is not None:
+        out += f" / {100 * ranked:.0f} % (best of {sm.get('candidates', '?')})"
+    return f"{out} of {sm['n']}"
+
+
 COLUMNS = [
     "probe", "design", "steps", "split", "TF palm mm", "TF rot deg", "TF joints rad",
     "TF contact mm", "TF holds", "solve alone mm / deg, holds", "nearest mm", "nearest deg",
-    "raw success",
+    "raw success", "refined / ranked",
 ]  # fmt: skip
 # columns of older tables under their names of today
 RENAMED = {"solve alone mm / deg": "solve alone mm / deg, holds"}
@@ -152,7 +164,7 @@ def ablation_table(paths: list[Path]) -> str:
                 _mm(tf["palm_translation_mm_median"]), f"{tf['palm_rotation_deg_median']:.1f}",
                 f"{tf['joints_rad_mean']:.3f}", _mm(tf.get("contact_position_mm_median")),
                 tf_held, _floor(tf, sm), _mm(sm.get("nearest_translation_mm_median")),
-                _mm(sm.get("nearest_rotation_deg_median")), raw,
+                _mm(sm.get("nearest_rotation_deg_median")), raw, _refined(sm),
             ]))  # fmt: skip
     return "\n".join(lines) + "\n"
 

@@ -14,8 +14,9 @@ from dexter_lm.parallel import add_backend_arguments, backend_from_args, use_bac
 
 DESCRIPTION = """Regenerate the results on a dataset built by the data engine: the model against
 its w/o-ER ablation, a nearest-neighbour retrieval baseline and the dataset's own grasps on the
-held-out splits (unseen_obj, unseen_grasp, unseen_both), steering Steer-0 … Steer-5,
-robustness to partial + noisy clouds, and the real DexGraspNet objects.
+held-out splits (unseen_obj, unseen_grasp, unseen_both, and unseen_family where the dataset
+holds whole families out), steering Steer-0 … Steer-5, robustness to partial + noisy clouds,
+and the real DexGraspNet objects.
 
 Each model row also comes refined ("+ refine": fitted to its contacts on the cloud, settled and
 closed on the object's convex pieces, polished; docs/refinement.md) unless --no-refine, and
