@@ -340,7 +340,7 @@ def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp
 
 
 @pytest.mark.slow
-def test_results_judge_a_held_out_family_where_the_dataset_has_one(data, run, tmp_path):
+def test_results_judge_the_held_out_splits_a_dataset_has_or_those_named(data, run, tmp_path, capsys):
     """A dataset built with --unseen-families gets its unseen_family split judged beside the
     others, in the tables and the headline; a dataset without one (the recipe's) has none."""
     built = tmp_path / "family"
@@ -359,6 +359,20 @@ def test_results_judge_a_held_out_family_where_the_dataset_has_one(data, run, tm
     assert "unseen_obj" not in res["methods"]  # no held-out objects: no such split
     assert "**unseen_family**" in (out / "results.md").read_text()
     assert "unseen_family" in headline_table(res).splitlines()[0]
+    # --splits judges only the splits it names; steering and robustness need unseen_obj's rows
+    out = tmp_path / "results_grasp"
+    assert main(["results", "--data", str(data / "dataset"), "--model", str(run), "--out",
+                 str(out), "--splits", "unseen_grasp", "--per-split", "1",
+                 "--gravity-per-split", "1", "--workers", "1", "--no-refine",
+                 "--candidates", "1"]) == 0  # fmt: skip
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["methods"]) == {"unseen_grasp"} and res["setup"]["splits"] == ["unseen_grasp"]
+    assert res["steering"] == {} and res["robustness"] == {}
+    for bad, said in (("unseen_family", "has no rows"), ("test", "not a held-out split")):
+        capsys.readouterr()
+        assert main(["results", "--data", str(data / "dataset"), "--out", str(out),
+                     "--splits", bad]) == 2  # fmt: skip
+        assert said in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -2,7 +2,8 @@
 (``dexter results``).
 
 On the held-out splits of a dataset built by the data engine (unseen objects, unseen grasp
-types, both, and unseen object families where it holds some out), four methods are judged with the same protocol and the same derive rule:
+types, both, and unseen object families where it holds some out), four methods are judged
+with the same protocol and the same derive rule:
 
 - ``model``: the DextER model (one sample per held-out row, its instruction);
 - ``w/o ER``: the same model trained without contact reasoning (actions only), if given;
@@ -340,12 +341,16 @@ def run_results(
     docs: Path | None = None,
     readme: Path | list[Path] | None = None,
     command: str | None = None,
+    held_out: tuple[str, ...] = SPLITS,
 ) -> dict:
     """Every table of docs/results.md; ``docs`` writes that page, ``readme`` updates the
-    README's headline block, ``command`` is recorded as the command that made them."""
+    README's headline block, ``command`` is recorded as the command that made them.
+    ``held_out`` names the held-out splits judged (those of them the dataset has rows in);
+    steering and robustness draw unseen_obj's rows, so they run only when it is among them."""
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     splits, objects = load_grasp_dataset(data_dir)
+    splits = {k: v for k, v in splits.items() if k == "train" or k in held_out}
     model, processor, _ = load_model(model_path)
     woer = load_model(woer_path)[:2] if woer_path else None
     refiner = GraspRefiner() if refine else None
@@ -363,8 +368,9 @@ def run_results(
     results["command"] = command
     results["setup"] = {"per_split": per_split, "gravity_per_split": gravity_per_split,
                         "steer_rows": steer_rows, "robust_rows": robust_rows, "seed": seed,
-                        "candidates": candidates, "refine": refine}  # fmt: skip
-    for split in SPLITS:
+                        "candidates": candidates, "refine": refine,
+                        "splits": list(held_out)}  # fmt: skip
+    for split in held_out:
         if split not in splits or len(splits[split]) == 0:
             continue
         bar.set_postfix_str(split)
@@ -526,8 +532,8 @@ def _planned_steps(splits, woer: bool, refine: bool, candidates: int, dexgraspne
     generated = model_rows * (1 + woer) + retrieval_rows
     judged = generated + 1  # and the dataset's own grasps
     steps = 0
-    for split in SPLITS:
-        if split in splits and len(splits[split]):
+    for split in splits:
+        if split in SPLITS and len(splits[split]):
             steps += generated + 2 * judged  # each judged with force and with gravity
     if "unseen_obj" in splits and len(splits["unseen_obj"]):
         steps += 2 * (1 + refine) * len(STEER_KS)  # steering: generate and judge, raw, refined

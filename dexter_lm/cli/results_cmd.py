@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--woer", type=Path, default=None, help="w/o-ER model for the ablation")
     parser.add_argument("--out", required=True, type=Path)
     parser.add_argument("--per-split", type=int, default=30, help="held-out rows per split")
+    parser.add_argument(
+        "--splits", default=None,
+        help="comma-separated held-out splits to judge (default: every one the dataset has "
+        "rows in, of unseen_obj, unseen_grasp, unseen_both, unseen_family); steering and "
+        "robustness draw unseen_obj's rows, so they run only when it is judged",
+    )  # fmt: skip
     parser.add_argument("--gravity-per-split", type=int, default=15)
     parser.add_argument("--steer-rows", type=int, default=15)
     parser.add_argument("--robust-rows", type=int, default=20)
@@ -89,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     temperature_options(args)  # checked before minutes of work
     if not (args.data / "grasps").is_dir():
         raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder (no grasps/ in it)")
+    args.held_out = _held_out(args.splits, args.data)
     for option, path in (("--model", args.model), ("--woer", args.woer)):
         if path is not None and not path.exists():
             raise ValueError(f"{option}: {str(path)!r} does not exist")
@@ -107,6 +114,38 @@ def run(args: argparse.Namespace) -> int:
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out / 'results.md'} and results.json ({results['seconds']:.0f} s)")
     return 0
+
+
+def _held_out(names: str | None, data: Path) -> tuple[str, ...]:
+    """The held-out splits --splits names (all of them when None), each checked to be a known
+    held-out split with rows in the dataset at ``data``."""
+    from dexter_lm.cli.experiments import SPLITS
+
+    if names is None:
+        return SPLITS
+    chosen = tuple(s.strip() for s in names.split(",") if s.strip())
+    if not chosen:
+        raise ValueError("--splits: name at least one held-out split")
+    for s in chosen:
+        if s not in SPLITS:
+            raise ValueError(
+                f"--splits: {s!r} is not a held-out split (known: {', '.join(SPLITS)})"
+            )
+    counts = _split_sizes(data)
+    empty = [s for s in chosen if not counts.get(s)]
+    if empty:
+        sizes = ", ".join(f"{k} {v}" for k, v in counts.items())
+        raise ValueError(f"--splits: {', '.join(empty)} has no rows in {str(data)!r} "
+                         f"(its splits: {sizes})")  # fmt: skip
+    return chosen
+
+
+def _split_sizes(data: Path) -> dict[str, int]:
+    """Rows per split of the dataset at ``data`` (memory-mapped, not read)."""
+    import datasets
+
+    splits = datasets.load_from_disk(str(data / "grasps"))
+    return {name: len(split) for name, split in splits.items()}
 
 
 def _run(args: argparse.Namespace, run_results) -> dict:
@@ -128,4 +167,5 @@ def _run(args: argparse.Namespace, run_results) -> dict:
         docs=args.docs,
         readme=args.readme,
         command="dexter " + shlex.join(sys.argv[1:]),
+        held_out=args.held_out,
     )
