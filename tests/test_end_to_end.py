@@ -340,9 +340,9 @@ def test_gripper_prompted_self_samples_hold_where_the_gripper_is(ball_train, tmp
 
 
 @pytest.mark.slow
-def test_results_judge_the_held_out_splits_a_dataset_has_or_those_named(data, run, tmp_path, capsys):
+def test_results_judge_the_held_out_splits_a_dataset_has_or_names(data, run, tmp_path, capsys):
     """A dataset built with --unseen-families gets its unseen_family split judged beside the
-    others, in the tables and the headline; a dataset without one (the recipe's) has none."""
+    others, in the tables and the headline; --splits judges only the splits it names."""
     built = tmp_path / "family"
     assert main(["prep", "build", "--tables", str(data / "synth" / "grasps.parquet"),
                  "--objects", str(data / "objects"), "--out", str(built),

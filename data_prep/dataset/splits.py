@@ -30,8 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from data_prep.objects.procedural import family_of
-
-SPLITS = ("train", "seen_val", "unseen_obj", "unseen_grasp", "unseen_both", "unseen_family")
+from dexter_lm.dataset.schema import SPLITS  # noqa: F401  (the split names, and their order)
 
 
 def held_out_objects(object_ids: Sequence[str], fraction: float, seed: int) -> set[str]:

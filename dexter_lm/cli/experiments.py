@@ -36,6 +36,7 @@ from data_prep.dataset import load_grasp_dataset
 from data_prep.dataset.objects import cloud_from_mesh
 from dexter_lm.cli.headline import HEADLINE_BEGIN, HEADLINE_END, check_headline_markers
 from dexter_lm.dataset.rows import draw_rows, rows_table
+from dexter_lm.dataset.schema import HELD_OUT_SPLITS
 from dexter_lm.generation import GenerationOptions, GraspObject, generate_grasps, load_model
 from dexter_lm.geometry.convex_obj import load_convex_pieces
 from dexter_lm.grasp.constants import (
@@ -61,7 +62,7 @@ from eval.api import evaluate_grasps
 
 # the held-out splits, each judged where the dataset has rows in it (unseen_family, whole object
 # families held out, only in datasets built with --unseen-families)
-SPLITS = ("unseen_obj", "unseen_grasp", "unseen_both", "unseen_family")
+SPLITS = HELD_OUT_SPLITS
 # Steer-0 … Steer-5: the first k reference contacts forced
 STEER_KS = range(6)
 METRICS = ["penetration", "q1", "contact", "diversity", "chamfer", "type_fidelity"]

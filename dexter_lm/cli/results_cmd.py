@@ -119,17 +119,17 @@ def run(args: argparse.Namespace) -> int:
 def _held_out(names: str | None, data: Path) -> tuple[str, ...]:
     """The held-out splits --splits names (all of them when None), each checked to be a known
     held-out split with rows in the dataset at ``data``."""
-    from dexter_lm.cli.experiments import SPLITS
+    from dexter_lm.dataset.schema import HELD_OUT_SPLITS
 
     if names is None:
-        return SPLITS
+        return HELD_OUT_SPLITS
     chosen = tuple(s.strip() for s in names.split(",") if s.strip())
     if not chosen:
         raise ValueError("--splits: name at least one held-out split")
     for s in chosen:
-        if s not in SPLITS:
+        if s not in HELD_OUT_SPLITS:
             raise ValueError(
-                f"--splits: {s!r} is not a held-out split (known: {', '.join(SPLITS)})"
+                f"--splits: {s!r} is not a held-out split (known: {', '.join(HELD_OUT_SPLITS)})"
             )
     counts = _split_sizes(data)
     empty = [s for s in chosen if not counts.get(s)]

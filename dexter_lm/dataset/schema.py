@@ -4,9 +4,9 @@ The data engine writes it (``data_prep.dataset.build``), the trainer and every d
 (:mod:`dexter_lm.dataset.load`). Layout of a dataset folder::
 
     DIR/
-      grasps/            DatasetDict (save_to_disk), splits train, seen_val, unseen_obj,
-                         unseen_grasp, unseen_both — one row per grasp (GRASP_FEATURES);
-                         or a single Dataset, read as the split "train"
+      grasps/            DatasetDict (save_to_disk), splits SPLITS (train, seen_val,
+                         unseen_obj, unseen_grasp, unseen_both, unseen_family) — one row per
+                         grasp (GRASP_FEATURES); or a single Dataset, read as the split "train"
       objects/           Dataset, one row per object instance (OBJECT_FEATURES), stored once
       tokenizer/         grasp_tokenizer.json fitted on train (dexter_lm.tokenizer), if any
       meta/info.json     schema version, layout (default dexter29), counts, build parameters
@@ -35,6 +35,11 @@ from __future__ import annotations
 from datasets import Features, Sequence, Value
 
 from dexter_lm.dataset.load import SCHEMA_VERSION  # noqa: F401  (the version of this schema)
+
+# the splits a dataset built by the data engine has (data_prep.dataset.splits says which row
+# goes where), and those of them held out of training, which `dexter results` judges
+SPLITS = ("train", "seen_val", "unseen_obj", "unseen_grasp", "unseen_both", "unseen_family")
+HELD_OUT_SPLITS = SPLITS[2:]
 
 _XYZ64 = Sequence(Value("float64"), length=3)
 _XYZ32 = Sequence(Value("float32"), length=3)
