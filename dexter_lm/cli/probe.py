@@ -20,7 +20,8 @@ Per split (default seen_val and unseen_obj):
   nearest reference grasp of the same object, and the raw force-protocol success of that one
   sample (the unrefined path, as ``dexter generate --no-refine`` samples it), optionally also of
   one refined sample (drawn as a refined run draws it) and of the best of ``candidates``
-  refined samples (ranked as a refined run ranks them; the first of them is the refined one).
+  refined samples (ranked as a refined run ranks them; the first of them is the refined one
+  then).
 
 The rows are a fixed seeded subset, so two models, or two versions of one, are compared on the
 same rows.
@@ -202,8 +203,8 @@ def sampled(
     """``samples`` raw samples per row (one refined): errors to the nearest reference grasp of
     its object; force success raw (the share of every row's samples) and refined; with
     ``candidates`` > 1 also ranked (the best of that many refined samples by the Q1 of its
-    settled contacts, as ``dexter generate --candidates`` keeps it), whose first candidate is
-    the refined one."""
+    settled contacts, as ``dexter generate --candidates`` keeps it); the refined figure is then
+    the first candidate of each group (the sample a one-sample run draws)."""
     refiner = GraspRefiner() if refine else None
     cache: dict[str, GraspObject] = {}
     for r in rows:  # built once here, so that forked workers inherit them
@@ -228,7 +229,8 @@ def sampled(
             got = generate_grasps(model, processor, cache[oid], r["instruction"], None,
                                   replace(opts, refine=True, candidates=candidates,
                                           keep_first=ranking), refiner)  # fmt: skip
-            # the first candidate of a ranked group is the one-sample refined grasp
+            # the first candidate of a ranked group: the sample a one-sample run draws, refined
+            # in one batch with its group (the chaotic fit makes its pose differ by rounding)
             refined = (got.first if ranking else got.grasps).grasps.qpos[0]
             ranked = got.grasps.grasps.qpos[0] if ranking else None
         raw = res.raw

@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--candidates", type=int, default=1,
         help="with --refine: also judge the best of this many refined samples per row, ranked "
         "by the Q1 of their settled contacts as `dexter generate --candidates` ranks them "
-        "(1: no ranking); the first of them is the refined sample, so both come from one run",
+        "(1: no ranking); the refined column is then the first of them, so both figures come "
+        "from one run",
     )  # fmt: skip
     add_temperature_arguments(parser)
     parser.add_argument(
