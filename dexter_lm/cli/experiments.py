@@ -349,9 +349,15 @@ def run_results(
     ``held_out`` names the held-out splits judged (those of them the dataset has rows in);
     steering and robustness draw unseen_obj's rows, so they run only when it is among them."""
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
     splits, objects = load_grasp_dataset(data_dir)
+    if held_out != SPLITS:  # named ones (--splits): each must have rows
+        empty = [s for s in held_out if len(splits.get(s, [])) == 0]
+        if empty:
+            sizes = ", ".join(f"{k} {len(v)}" for k, v in splits.items())
+            raise ValueError(f"--splits: {', '.join(empty)} has no rows in {str(data_dir)!r} "
+                             f"(its splits: {sizes})")  # fmt: skip
     splits = {k: v for k, v in splits.items() if k == "train" or k in held_out}
+    out.mkdir(parents=True, exist_ok=True)
     model, processor, _ = load_model(model_path)
     woer = load_model(woer_path)[:2] if woer_path else None
     refiner = GraspRefiner() if refine else None

@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     temperature_options(args)  # checked before minutes of work
     if not (args.data / "grasps").is_dir():
         raise ValueError(f"--data: {str(args.data)!r} is not a dataset folder (no grasps/ in it)")
-    args.held_out = _held_out(args.splits, args.data)
+    args.held_out = _held_out(args.splits)
     for option, path in (("--model", args.model), ("--woer", args.woer)):
         if path is not None and not path.exists():
             raise ValueError(f"{option}: {str(path)!r} does not exist")
@@ -116,9 +116,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _held_out(names: str | None, data: Path) -> tuple[str, ...]:
+def _held_out(names: str | None) -> tuple[str, ...]:
     """The held-out splits --splits names (all of them when None), each checked to be a known
-    held-out split with rows in the dataset at ``data``."""
+    held-out split (that the dataset has rows in them, the driver checks as it loads it)."""
     from dexter_lm.dataset.schema import HELD_OUT_SPLITS
 
     if names is None:
@@ -131,21 +131,7 @@ def _held_out(names: str | None, data: Path) -> tuple[str, ...]:
             raise ValueError(
                 f"--splits: {s!r} is not a held-out split (known: {', '.join(HELD_OUT_SPLITS)})"
             )
-    counts = _split_sizes(data)
-    empty = [s for s in chosen if not counts.get(s)]
-    if empty:
-        sizes = ", ".join(f"{k} {v}" for k, v in counts.items())
-        raise ValueError(f"--splits: {', '.join(empty)} has no rows in {str(data)!r} "
-                         f"(its splits: {sizes})")  # fmt: skip
     return chosen
-
-
-def _split_sizes(data: Path) -> dict[str, int]:
-    """Rows per split of the dataset at ``data`` (memory-mapped, not read)."""
-    import datasets
-
-    splits = datasets.load_from_disk(str(data / "grasps"))
-    return {name: len(split) for name, split in splits.items()}
 
 
 def _run(args: argparse.Namespace, run_results) -> dict:
